@@ -1,0 +1,34 @@
+"""Shared test fixtures.
+
+Real data lives outside the project: in ``$WIROS_DATA`` if set, else ``../shared/data`` relative to the repository
+root. Tests that need a file take it through :func:`data_file`, which skips with a reason naming the file and the
+directory searched when it is absent.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def data_dir() -> Path:
+    env = os.environ.get("WIROS_DATA")
+    return Path(env) if env else (REPO_ROOT.parent / "shared" / "data")
+
+
+def data_file(relative: str) -> Path:
+    """Path of a shared data file, or skip the calling test with a clear reason."""
+    path = data_dir() / relative
+    if not path.is_file():
+        pytest.skip(f"{relative} not found in {data_dir()}; set WIROS_DATA to the shared data directory")
+    return path
+
+
+@pytest.fixture
+def shared_data():
+    """``shared_data('nexmon/example_4366c0.pcap')`` -> Path, skipping when absent."""
+    return data_file
