@@ -1,0 +1,60 @@
+# wiros: two-command setup on a fresh Debian 12 machine with Python 3.11:  make setup && make test
+# Every step is idempotent; stamps live in the venv, so deleting .venv resets everything.
+
+PYTHON   ?= python3.11
+VENV     ?= .venv
+STAMPS   := $(VENV)/.wiros-stamps
+MSG_PKG  := msgs/rf_msgs
+MSG_SRCS := $(shell find $(MSG_PKG) -type f -not -name '*~' 2>/dev/null)
+DATA     ?= $(or $(WIROS_DATA),../shared/data)
+DEMO_PCAP = $(DATA)/nexmon/rtac86u_3core_20mhz_ch6.pcap
+
+.PHONY: setup venv deps msgs ament sshd test demo clean-stamps
+.DEFAULT_GOAL := setup
+
+setup: deps msgs ament sshd
+
+venv: $(VENV)/bin/python
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+
+deps: $(STAMPS)/deps
+$(STAMPS)/deps: requirements.txt pyproject.toml | $(VENV)/bin/python
+	$(VENV)/bin/python -m pip install -r requirements.txt
+	$(VENV)/bin/python -m pip install -e . --no-deps
+	@mkdir -p $(STAMPS) && touch $@
+
+msgs: $(STAMPS)/msgs
+$(STAMPS)/msgs: $(MSG_SRCS) tools/build_msgs.sh requirements.txt | $(STAMPS)/deps
+	VENV=$(abspath $(VENV)) tools/build_msgs.sh $(MSG_PKG) $(VENV)
+	@mkdir -p $(STAMPS) && touch $@
+
+ament: $(STAMPS)/ament
+$(STAMPS)/ament: tools/register_ament.py pyproject.toml | $(STAMPS)/deps
+	$(VENV)/bin/python tools/register_ament.py --prefix $(VENV)
+	@mkdir -p $(STAMPS) && touch $@
+
+# openssh-server is only needed by the ssh tests (a real sshd on loopback); they skip without it.
+sshd:
+	@if [ -x /usr/sbin/sshd ]; then \
+	    echo "sshd: /usr/sbin/sshd present"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y openssh-server; \
+	else \
+	    echo "sshd: /usr/sbin/sshd missing and not root (or no apt-get); skipping, ssh tests will skip"; \
+	fi
+
+test: setup
+	VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
+
+# For now: the CLI help, and the decode of the sample capture when the shared data is present.
+demo: setup
+	$(VENV)/bin/wiros --help
+	@if [ -f "$(DEMO_PCAP)" ]; then \
+	    mkdir -p out && set -x && $(VENV)/bin/wiros decode "$(DEMO_PCAP)" out/; \
+	else \
+	    echo "demo: $(DEMO_PCAP) not found (set WIROS_DATA); skipping the decode"; \
+	fi
+
+clean-stamps:
+	rm -rf $(STAMPS)
