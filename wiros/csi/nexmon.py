@@ -30,11 +30,12 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from wiros.csi.channels import Chanspec, decode_chanspec, nfft_for_bw, phy_status_k
-from wiros.csi.errors import (BadCoreStream, BadMagic, LengthMismatch, OversizedDatagram, TruncatedDatagram,
+from wiros.csi.errors import (BadChanspec, BadCoreStream, BadMagic, LengthMismatch, OversizedDatagram, TruncatedDatagram,
                               UnknownChip)
 
 HEADER_BYTES = 18
@@ -153,6 +154,8 @@ def unpack_words(words: np.ndarray, chip: str, autoscale: bool = False) -> np.nd
         pairs = words.view(np.int16).reshape(words.shape + (2,)).astype(np.float64)
         return pairs[..., 0] + 1j * pairs[..., 1]
     nman, nexp = _FLOAT_FORMAT[chip]
+    if not autoscale:
+        return _unpack_float_lut(words, nman, nexp)
     w = words.astype(np.int64)
     mag_mask = (1 << (nman - 1)) - 1
     exp_mask = (1 << nexp) - 1
@@ -181,6 +184,32 @@ def unpack_words(words: np.ndarray, chip: str, autoscale: bool = False) -> np.nd
         return np.where(shift < -(nman), 0, out).astype(np.float64)
 
     return re_s * scaled(re_m) + 1j * (im_s * scaled(im_m))
+
+
+@lru_cache(maxsize=None)
+def _float_table(nman: int, nexp: int) -> np.ndarray:
+    """Value of every (exponent, signed magnitude) pair: index ``e_field << nman | sign_and_magnitude``.
+
+    One gather per component replaces shift/mask/ldexp arithmetic (2 MiB for bcm4366c0, 128 KiB for bcm4358)."""
+    code = np.arange(1 << nman)
+    mag = (code & ((1 << (nman - 1)) - 1)).astype(np.float64)
+    signed = np.where(code >> (nman - 1), -mag, mag)
+    e = np.arange(1 << nexp)
+    e = np.where(e >= (1 << (nexp - 1)), e - (1 << nexp), e)
+    table = (np.ldexp(1.0, e + _WIROS_EXP_OFFSET)[:, None] * signed[None, :]).ravel()
+    table.setflags(write=False)
+    return table
+
+
+def _unpack_float_lut(words: np.ndarray, nman: int, nexp: int) -> np.ndarray:
+    table = _float_table(nman, nexp)
+    w = words.view(np.int32)
+    code_mask = (1 << nman) - 1
+    exponent = (w & ((1 << nexp) - 1)) << nman
+    out = np.empty(words.shape, dtype=np.complex128)
+    out.real = table[((w >> (nexp + nman)) & code_mask) | exponent]
+    out.imag = table[((w >> nexp) & code_mask) | exponent]
+    return out
 
 
 def decode_datagram(payload: bytes | memoryview, *, chip: str | None = None, autoscale: bool = False,
@@ -238,3 +267,127 @@ def encode_datagram_4366c0(csi: np.ndarray, *, mac: str, seq: int, core: int, ns
         offset = 4 * (28 if words.size == 64 else 0)
         body[offset:offset + 12] = phy_status[:12].ljust(12, b"\0")
     return bytes(payload + body)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Vectorised batch decode (captures): columnar output, bad datagrams counted by reason.
+
+@dataclass
+class DatagramBatch:
+    """Columnar decode of many datagrams of one bandwidth. Row i is one datagram; ``csi`` is (M, nfft), firmware
+    order. ``rssi_dbm`` is NaN where the old header format carries none."""
+
+    t: np.ndarray
+    src: np.ndarray          # str
+    mac: np.ndarray          # str
+    seq: np.ndarray
+    core: np.ndarray
+    nss: np.ndarray
+    chanspec: np.ndarray
+    chan: np.ndarray
+    bw_mhz: np.ndarray
+    chip: np.ndarray         # str
+    rssi_dbm: np.ndarray     # float, NaN = not carried
+    fc: np.ndarray
+    csi: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def datagram(self, i: int) -> Datagram:
+        rssi = None if np.isnan(self.rssi_dbm[i]) else int(self.rssi_dbm[i])
+        fc = None if rssi is None else int(self.fc[i])
+        return Datagram(str(self.mac[i]), int(self.seq[i]), int(self.core[i]), int(self.nss[i]),
+                        decode_chanspec(int(self.chanspec[i])), str(self.chip[i]), rssi, fc, self.csi[i],
+                        float(self.t[i]), str(self.src[i]))
+
+    def __iter__(self):
+        return (self.datagram(i) for i in range(len(self)))
+
+
+_HDR_DTYPE = np.dtype([("m0", "u1"), ("m1", "u1"), ("rssi", "i1"), ("fc", "u1"), ("mac", "V6"), ("seq", "<u2"),
+                       ("csiconf", "<u2"), ("chanspec", "<u2"), ("chip", "<u2")])
+
+
+def decode_batch(payloads: list[bytes], t: np.ndarray | None = None, src: list[str] | None = None, *,
+                 chip: str | None = None, autoscale: bool = False) -> tuple[dict[int, DatagramBatch], dict[str, int]]:
+    """Decode many payloads at once. Returns ``({nfft: batch}, drops_by_reason)``; row order within a batch follows
+    the input order. Datagrams are validated exactly as :func:`decode_datagram` does."""
+    n = len(payloads)
+    t = np.zeros(n) if t is None else np.asarray(t, dtype=float)
+    src_arr = np.asarray(src if src is not None else [""] * n, dtype=object)
+    lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=n)
+    drops: dict[str, int] = {}
+    out: dict[int, DatagramBatch] = {}
+
+    def drop(reason: str, count: int) -> None:
+        if count:
+            drops[reason] = drops.get(reason, 0) + int(count)
+
+    drop(TruncatedDatagram.reason, np.count_nonzero(lengths < HEADER_BYTES + 256))
+    drop(OversizedDatagram.reason, np.count_nonzero(lengths > MAX_PAYLOAD_BYTES))
+    for length in np.unique(lengths[(lengths >= HEADER_BYTES + 256) & (lengths <= MAX_PAYLOAD_BYTES)]):
+        idx = np.flatnonzero(lengths == length)
+        raw = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=np.uint8).reshape(idx.size, int(length))
+        hdr = raw[:, :HEADER_BYTES].copy().view(_HDR_DTYPE)[:, 0]
+        ok = (hdr["m0"] == 0x11) & (hdr["m1"] == 0x11)
+        drop(BadMagic.reason, np.count_nonzero(~ok))
+        bw = np.zeros(idx.size, dtype=np.int64)
+        chan = np.zeros(idx.size, dtype=np.int64)
+        for value in np.unique(hdr["chanspec"][ok]):
+            rows = ok & (hdr["chanspec"] == value)
+            try:
+                cs = decode_chanspec(int(value))
+            except BadChanspec:
+                drop(BadChanspec.reason, np.count_nonzero(rows))
+                ok &= ~rows
+                continue
+            bw[rows], chan[rows] = cs.bw_mhz, cs.centre_channel
+        words_per_row = (int(length) - HEADER_BYTES) // 4
+        fits = ((int(length) - HEADER_BYTES) % 4 == 0) & (bw > 0)
+        fits &= np.where(bw > 0, np.rint(bw * 3.2).astype(np.int64) == words_per_row, False)
+        drop(LengthMismatch.reason, np.count_nonzero(ok & ~fits))
+        ok &= fits
+        chips = np.empty(idx.size, dtype=object)
+        for value in np.unique(hdr["chip"][ok]):
+            rows = ok & (hdr["chip"] == value)
+            try:
+                chips[rows] = chip_name(int(value), chip)
+            except UnknownChip:
+                drop(UnknownChip.reason, np.count_nonzero(rows))
+                ok &= ~rows
+        is4366 = chips == "4366c0"
+        conf = np.where(is4366, hdr["csiconf"] >> 8, hdr["csiconf"] & 0x3F).astype(np.int64)
+        core, nss = conf & 0x7, (conf >> 3) & 0x7
+        good_cs = (core <= 3) & (nss <= 3)
+        drop(BadCoreStream.reason, np.count_nonzero(ok & ~good_cs))
+        ok &= good_cs
+        if not ok.any():
+            continue
+        rows = np.flatnonzero(ok)
+        words = np.ascontiguousarray(raw[rows, HEADER_BYTES:]).view("<u4")
+        names = np.unique(chips[rows])
+        if names.size == 1:
+            csi = unpack_words(words, str(names[0]), autoscale)
+        else:
+            csi = np.empty(words.shape, dtype=np.complex128)
+            for name in names:
+                sel = chips[rows] == name
+                csi[sel] = unpack_words(words[sel], str(name), autoscale)
+        h = hdr[rows]
+        new_format = ~((h["rssi"] == 0x11) & (h["fc"] == 0x11))
+        unique_macs, mac_index = np.unique(h["mac"], return_inverse=True)
+        macs = np.array([mac_to_str(bytes(m)) for m in unique_macs], dtype=object)[mac_index]
+        batch = DatagramBatch(t[idx[rows]], src_arr[idx[rows]], macs, h["seq"].astype(np.int64),
+                              core[rows], nss[rows], h["chanspec"].astype(np.int64), chan[rows], bw[rows],
+                              chips[rows], np.where(new_format, h["rssi"].astype(float), np.nan),
+                              h["fc"].astype(np.int64), csi)
+        nfft = words.shape[1]
+        out[nfft] = batch if nfft not in out else _concat(out[nfft], batch)
+    return out, drops
+
+
+def _concat(a: DatagramBatch, b: DatagramBatch) -> DatagramBatch:
+    merged = DatagramBatch(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in DatagramBatch.__dataclass_fields__))
+    order = np.argsort(merged.t, kind="stable")
+    return DatagramBatch(*(getattr(merged, f)[order] for f in DatagramBatch.__dataclass_fields__))

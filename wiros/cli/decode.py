@@ -1,0 +1,74 @@
+"""``wiros decode``: nexmon capture -> .npz of datagrams or assembled frames."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from wiros.csi.capture import CaptureStats, iter_pcap_frames
+from wiros.csi.errors import CaptureError
+from wiros.csi.nexmon import CHIPS, decode_batch
+from wiros.csi.pcap import read_udp
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("decode", help="decode a nexmon pcap into an .npz (frames or per datagram)",
+                       description="Decode a nexmon CSI capture. Frame mode (default) writes csi (N, nfft, 4, 4) "
+                       "fftshifted with per-frame metadata; --per-datagram writes csi (M, nfft) in firmware order "
+                       "(index 0 = DC) with core, nss, seq, mac, rssi, chanspec, chan, bw, chip, t.")
+    p.add_argument("capture", type=Path, help="pcap or pcapng file")
+    p.add_argument("--out", type=Path, required=True, help="output .npz")
+    p.add_argument("--per-datagram", action="store_true", help="one row per datagram instead of per frame")
+    p.add_argument("--autoscale", action="store_true",
+                   help="nexmon MATLAB reference scaling (per-packet normalisation; for comparisons only)")
+    p.add_argument("--chip", choices=CHIPS, help="override the chip id in the header")
+    p.add_argument("--timeout", type=float, default=0.05, help="frame assembly timeout, s (default 0.05)")
+    p.set_defaults(func=run)
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", disable=total < 2000, leave=False)
+
+
+def run(args: argparse.Namespace) -> int:
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if args.per_datagram:
+        records = read_udp(args.capture)
+        batches, drops = decode_batch(records.payloads, records.t, records.src, chip=args.chip,
+                                      autoscale=args.autoscale)
+        if len(batches) > 1:
+            raise CaptureError(args.capture, f"mixed bandwidths (nfft {sorted(batches)}); decode them separately")
+        if not batches:
+            raise CaptureError(args.capture, f"no decodable nexmon datagrams (drops: {dict(drops) or 'none'})")
+        (b,) = batches.values()
+        np.savez(args.out, csi=b.csi, core=b.core, nss=b.nss, seq=b.seq, mac=b.mac.astype(str), rssi=b.rssi_dbm,
+                 chanspec=b.chanspec, chan=b.chan, bw=b.bw_mhz, chip=b.chip.astype(str), t=b.t, src=b.src.astype(str))
+        print(f"{args.capture}: {len(b)} datagrams -> {args.out}; dropped {sum(drops.values())} {dict(drops)}")
+        return 0
+    stats = CaptureStats()
+    frames = []
+    n_records = len(read_udp(args.capture))
+    with _progress(n_records, "decode") as bar:
+        for frame in iter_pcap_frames(args.capture, chip=args.chip, autoscale=args.autoscale,
+                                      timeout_s=args.timeout, stats=stats):
+            frames.append(frame)
+            bar.update(frame.n_datagrams)
+    if not frames:
+        raise CaptureError(args.capture, f"no frames (drops: {dict(stats.drops) or 'none'})")
+    nffts = {f.n_sub for f in frames}
+    if len(nffts) > 1:
+        raise CaptureError(args.capture, f"mixed bandwidths (nfft {sorted(nffts)}); frame mode needs one")
+    rssi = np.array([np.nan if f.rssi_dbm is None else f.rssi_dbm for f in frames], dtype=float)
+    np.savez(args.out, csi=np.stack([f.csi for f in frames]), valid=np.stack([f.valid for f in frames]),
+             mac=np.array([f.txmac for f in frames]), seq=np.array([f.seq for f in frames]),
+             chan=np.array([f.chan for f in frames]), bw=np.array([f.bw_mhz for f in frames]), rssi=rssi,
+             chanspec=np.array([f.chanspec for f in frames]), chip=np.array([f.chip for f in frames]),
+             t=np.array([f.t for f in frames]), rx_id=np.array([f.rx_id for f in frames]),
+             k=np.arange(-frames[0].n_sub // 2, frames[0].n_sub // 2))
+    print(f"{args.capture}: {stats.datagrams} datagrams -> {len(frames)} frames -> {args.out}; "
+          f"dropped {sum(stats.drops.values())} {dict(stats.drops)}")
+    return 0
