@@ -1,1 +1,24 @@
-"""(see package docs)"""
+"""Channel simulator and virtual routers: scenes, image-source multipath, hardware impairments, nexmon encoding.
+
+The core API (no ROS needed)::
+
+    from wiros.sim import Scene, Simulator
+    sim = Simulator(Scene.load("kidnapped"), seed=1)
+    frames = sim.frames("robot", 0.0, 1.0)           # SimFrame list: t, tx_mac, csi[nfft, n_rx, n_streams], rssi, seq
+    payloads = sim.datagrams("127.0.0.2", 0.0, 1.0)  # (t, nexmon bcm4366c0 payload) for a virtual router
+    truth = sim.ground_truth("robot", "ap1", 0.5)     # true AoA/AoD/poses/paths
+
+Modules: :mod:`~wiros.sim.channel` (paths -> CSI), :mod:`~wiros.sim.multipath` (image-source tracing),
+:mod:`~wiros.sim.scene`, :mod:`~wiros.sim.impairments`, :mod:`~wiros.sim.motion`, :mod:`~wiros.sim.encoding`,
+:mod:`~wiros.sim.engine`, :mod:`~wiros.sim.crb`, :mod:`~wiros.sim.scenarios` (``wiros sim`` output).
+"""
+
+from wiros.sim.channel import PathArrays, PropagationPath, channel_matrix, csi_from_paths
+from wiros.sim.engine import GroundTruth, ScanResult, SimFrame, Simulator, Tuning
+from wiros.sim.errors import SceneError, SimError, UnknownNode
+from wiros.sim.impairments import ChainOffsets, ImpairmentConfig, Impairments
+from wiros.sim.scene import Radio, Scene, Wall, available_scenes
+
+__all__ = ["ChainOffsets", "GroundTruth", "ImpairmentConfig", "Impairments", "PathArrays", "PropagationPath", "Radio",
+           "ScanResult", "Scene", "SceneError", "SimError", "SimFrame", "Simulator", "Tuning", "UnknownNode", "Wall",
+           "available_scenes", "channel_matrix", "csi_from_paths"]

@@ -1,0 +1,332 @@
+"""The simulator engine: what each receiver of a scene hears over a time window.
+
+Reception rule: a receiver tuned to (control channel, bw) hears a transmitter iff both use the same *centre*
+channel and bandwidth (the chanspec block); everything else is unheard. It never hears itself. Its MAC filter (if
+any) passes a transmitter whose first two address bytes match an entry, like the WiROS firmware's hardware filter.
+
+Transmissions: every radio with ``rate_hz > 0`` sends frames at ``t_i = t_0 + i / rate`` (``t_0`` a seeded offset
+in the first period), 802.11 sequence-control field ``seq = (i mod 4096) << 4``. Spatial stream n is sent from
+antenna n (no spatial mapping); a transmitter sends ``min(n_antennas, nss)`` streams. The same window asked twice
+gives identical output, and successive windows tile without gaps or repeats, so the virtual router can stream.
+
+Poses: a radio's *array* pose is its scene pose (static radios) or its robot's trajectory pose plus
+``mount_yaw_deg``. Geometry (traced paths) is cached per (tx, rx, channel) for static pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wiros.convention import local_bearing
+from wiros.csi.channels import centre_channel, encode_chanspec, subcarrier_frequencies_hz, validate_channel
+from wiros.errors import ParameterError
+from wiros.sim.channel import PathArrays, channel_matrix
+from wiros.sim.encoding import DATAGRAM_SPACING_S, frame_payloads, mask_bits
+from wiros.sim.impairments import ChainOffsets, ImpairmentConfig, Impairments, noise_power_mw
+from wiros.sim.motion import OdometryNoise, Trajectory, odometry, trajectory_from_spec
+from wiros.sim.multipath import to_path_arrays, trace
+from wiros.sim.scene import Radio, Scene
+
+DEFAULT_DURATION_S = 600.0
+MAX_FRAMES_PER_CALL = 200_000
+
+
+@dataclass
+class Tuning:
+    """A receiver's configuration: control channel, bandwidth, core/NSS masks and MAC filter (empty: all)."""
+
+    channel: int
+    bw_mhz: int
+    core_mask: int = 0xF
+    nss_mask: int = 0xF
+    mac_filter: tuple[str, ...] = ()
+
+    @property
+    def centre_channel(self) -> int:
+        return centre_channel(self.channel, self.bw_mhz)
+
+    @property
+    def chanspec(self) -> int:
+        return encode_chanspec(self.channel, self.bw_mhz)
+
+
+@dataclass
+class SimFrame:
+    """One frame heard by a receiver: ``csi`` (nfft, n_rx, n_streams) fftshifted, impairments applied."""
+
+    t: float
+    rx_id: str
+    tx_id: str
+    tx_mac: str
+    csi: np.ndarray
+    rssi_dbm: int
+    seq: int
+    chan: int               # centre channel
+    bw_mhz: int
+    chanspec: int
+    phy_status: bytes | None = None
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """True geometry of one (receiver, transmitter) link at time t. Angles per :mod:`wiros.convention`."""
+
+    t: float
+    rx_pose: np.ndarray          # array pose x, y, yaw_rad
+    tx_pose: np.ndarray
+    aoa_rad: float               # LoS AoA in the rx array frame
+    aod_rad: float               # LoS AoD in the tx array frame
+    distance_m: float
+    paths: PathArrays = field(repr=False)
+    los_blocked_db: float = 0.0  # crossing loss of the direct path
+
+
+@dataclass(frozen=True)
+class ScanResult:
+    """One BSS in a receiver's scan (for the virtual router's ``wl scanresults``)."""
+
+    ssid: str
+    bssid: str
+    rssi_dbm: int
+    noise_dbm: int
+    channel: int
+    bw_mhz: int
+
+    @property
+    def snr_db(self) -> int:
+        return self.rssi_dbm - self.noise_dbm
+
+
+class Simulator:
+    """Channel simulator of one scene. See the module docstring for the rules."""
+
+    def __init__(self, scene: Scene, *, seed: int = 0, config: ImpairmentConfig | None = None,
+                 duration_s: float = DEFAULT_DURATION_S, max_order: int = 2) -> None:
+        self.scene = scene
+        self.seed = int(seed)
+        self.config = config or ImpairmentConfig.from_dict(scene.impairments)
+        self.impairments = Impairments(self.config, seed)
+        self.max_order = int(max_order)
+        self.duration_s = float(duration_s)
+        self._segs = scene.segments()
+        self._radios = {r.id: r for r in scene.radios}
+        self._tuning: dict[str, Tuning] = {r.id: Tuning(r.channel, r.bw_mhz) for r in scene.receivers}
+        self._tx: dict[str, tuple[float, int, int, int]] = {}   # id -> (rate_hz, control channel, bw, nss)
+        for r in scene.radios:
+            self._tx[r.id] = (r.rate_hz, r.channel, r.bw_mhz, r.n_antennas)
+        self._trajectories: dict[str, Trajectory] = {}
+        self._odometry: dict[str, Trajectory] = {}
+        for i, r in enumerate(scene.robots):
+            rng = np.random.default_rng([self.seed, 7, i])
+            self._trajectories[r.id] = trajectory_from_spec(r.trajectory or {"type": "static"}, self.duration_s, rng)
+        self._path_cache: dict[tuple, PathArrays] = {}
+
+    # radios and poses ------------------------------------------------------------------------------------------
+    def radio(self, key: str) -> Radio:
+        """A radio by id, rx_id or MAC (raises :class:`~wiros.sim.errors.UnknownNode`)."""
+        return self.scene.radio(key)
+
+    def trajectory(self, robot: str) -> Trajectory:
+        """Ground-truth base trajectory of a robot."""
+        return self._trajectories[self.radio(robot).id]
+
+    def odometry(self, robot: str) -> Trajectory:
+        """Wheel odometry of a robot (drifting; seeded, computed once)."""
+        r = self.radio(robot)
+        if r.id not in self._odometry:
+            rng = np.random.default_rng([self.seed, 11, self.scene.robots.index(r)])
+            self._odometry[r.id] = odometry(self._trajectories[r.id], OdometryNoise.from_dict(r.odometry), rng)
+        return self._odometry[r.id]
+
+    def pose(self, key: str, t: float) -> np.ndarray:
+        """Array pose (x, y, yaw_rad) of a radio at time t."""
+        r = self.radio(key)
+        if r.is_mobile:
+            p = self._trajectories[r.id].pose_at(t).copy()
+            p[2] = p[2] + math.radians(r.mount_yaw_deg)
+            return p
+        return np.array([r.pose[0], r.pose[1], math.radians(r.pose[2])])
+
+    # control (used by the virtual router) ----------------------------------------------------------------------
+    def tuning(self, receiver: str) -> Tuning:
+        r = self.radio(receiver)
+        if r.id not in self._tuning:
+            raise ParameterError(f"radio {r.id!r} is not a receiver (it has no rx_id)")
+        return self._tuning[r.id]
+
+    def tune(self, receiver: str, channel: int, bw_mhz: int, *, core_mask: int = 0xF, nss_mask: int = 0xF,
+             mac_filter: tuple[str, ...] = ()) -> Tuning:
+        """Tune a receiver (``wl chanspec`` + nexutil CSI parameters)."""
+        validate_channel(channel, bw_mhz)
+        if not (0 < core_mask <= 0xF and 0 < nss_mask <= 0xF):
+            raise ParameterError(f"core/nss masks must be in 1..15, got {core_mask}/{nss_mask}")
+        if len(mac_filter) > 4:
+            raise ParameterError("at most 4 MAC filter entries")
+        r = self.radio(receiver)
+        self.tuning(r.id)
+        self._tuning[r.id] = Tuning(int(channel), int(bw_mhz), int(core_mask), int(nss_mask),
+                                    tuple(m.lower() for m in mac_filter))
+        return self._tuning[r.id]
+
+    def set_transmit(self, radio: str, rate_hz: float, *, channel: int | None = None, bw_mhz: int | None = None,
+                     nss: int | None = None) -> None:
+        """Start (rate > 0) or stop (rate 0) a radio's transmissions (e.g. the router's beacon mode)."""
+        r = self.radio(radio)
+        old_rate, old_ch, old_bw, old_nss = self._tx[r.id]
+        ch = old_ch if channel is None else int(channel)
+        bw = old_bw if bw_mhz is None else int(bw_mhz)
+        validate_channel(ch, bw)
+        if not 0 <= rate_hz <= 1000:
+            raise ParameterError(f"rate_hz must be in [0, 1000], got {rate_hz}")
+        n = old_nss if nss is None else int(nss)
+        if not 1 <= n <= 4:
+            raise ParameterError(f"nss must be in 1..4, got {n}")
+        self._tx[r.id] = (float(rate_hz), ch, bw, min(n, r.n_antennas))
+
+    def transmit_settings(self, radio: str) -> tuple[float, int, int, int]:
+        """(rate_hz, control channel, bw_mhz, n_streams) of a radio."""
+        return self._tx[self.radio(radio).id]
+
+    def reset(self, radio: str) -> None:
+        """A router reboot: its per-chain offsets are re-drawn and its tuning returns to the scene default."""
+        r = self.radio(radio)
+        self.impairments.reset(r.id)
+        if r.id in self._tuning:
+            self._tuning[r.id] = Tuning(r.channel, r.bw_mhz)
+
+    def true_offsets(self, radio: str, channel: int | None = None, bw_mhz: int | None = None) -> ChainOffsets:
+        """True per-chain offsets of a radio (default: its current tuning, or its transmit channel)."""
+        r = self.radio(radio)
+        if channel is None or bw_mhz is None:
+            if r.id in self._tuning:
+                tun = self._tuning[r.id]
+                channel, bw_mhz = tun.channel, tun.bw_mhz
+            else:
+                channel, bw_mhz = self._tx[r.id][1], self._tx[r.id][2]
+        return self.impairments.chain_offsets(r.id, channel, bw_mhz, r.n_antennas)
+
+    # geometry --------------------------------------------------------------------------------------------------
+    def paths(self, tx: str, rx: str, t: float) -> PathArrays:
+        """Propagation paths from ``tx`` to ``rx`` at time t (AoA in rx array frame, AoD in tx array frame)."""
+        tr, rr = self.radio(tx), self.radio(rx)
+        _, ch, bw, _ = self._tx[tr.id]
+        carrier = subcarrier_frequencies_hz(centre_channel(ch, bw), bw, np.array([0]))[0]
+        static = not (tr.is_mobile or rr.is_mobile)
+        key = (tr.id, rr.id, carrier)
+        if static and key in self._path_cache:
+            return self._path_cache[key]
+        tp, rp = self.pose(tr.id, t), self.pose(rr.id, t)
+        traced = trace(tp[:2], rp[:2], self._segs, self.max_order)
+        pa = to_path_arrays(traced, float(tp[2]), float(rp[2]), carrier)
+        if static:
+            self._path_cache[key] = pa
+        return pa
+
+    def ground_truth(self, receiver: str, transmitter: str, t: float) -> GroundTruth:
+        """True LoS AoA/AoD, poses, distance and all paths of a link at time t."""
+        from wiros.sim.multipath import crossing_loss_db
+
+        rp, tp = self.pose(receiver, t), self.pose(transmitter, t)
+        return GroundTruth(float(t), rp, tp, float(local_bearing(rp[:2], rp[2], tp[:2])),
+                           float(local_bearing(tp[:2], tp[2], rp[:2])), float(np.hypot(*(tp[:2] - rp[:2]))),
+                           self.paths(transmitter, receiver, t), crossing_loss_db(tp[:2], rp[:2], self._segs))
+
+    # transmissions and frames ----------------------------------------------------------------------------------
+    def _tx_offset(self, radio_id: str, rate: float) -> float:
+        rng = np.random.default_rng([self.seed, 13, sum(map(ord, radio_id)), len(radio_id)])
+        return float(rng.uniform(0.0, 1.0 / rate))
+
+    def transmissions(self, t0: float, t1: float) -> list[tuple[float, str, int]]:
+        """Every transmission ``(t, radio_id, seq)`` with ``t0 <= t < t1``, time-ordered."""
+        if not t1 >= t0:
+            raise ParameterError(f"bad window [{t0}, {t1})")
+        out = []
+        for rid, (rate, _, _, _) in self._tx.items():
+            if rate <= 0:
+                continue
+            off = self._tx_offset(rid, rate)
+            i0 = max(0, math.ceil((t0 - off) * rate - 1e-9))
+            i1 = math.ceil((t1 - off) * rate - 1e-9)
+            if i1 - i0 > MAX_FRAMES_PER_CALL:
+                raise ParameterError(f"window [{t0}, {t1}) holds {i1 - i0} frames of {rid}; ask for shorter windows")
+            out.extend((off + i / rate, rid, (i % 4096) << 4) for i in range(i0, i1))
+        out.sort(key=lambda x: (x[0], x[1]))
+        return out
+
+    def hears(self, receiver: str, transmitter: str) -> bool:
+        """Whether ``receiver`` (in its current tuning) hears ``transmitter`` (in its current transmit settings)."""
+        rr, tr = self.radio(receiver), self.radio(transmitter)
+        if rr.id == tr.id:
+            return False
+        tun = self.tuning(rr.id)
+        _, ch, bw, _ = self._tx[tr.id]
+        if bw != tun.bw_mhz or centre_channel(ch, bw) != tun.centre_channel:
+            return False
+        if tun.mac_filter:
+            return any(tr.mac[:5] == m[:5] for m in tun.mac_filter)
+        return True
+
+    def frame(self, receiver: str, transmitter: str, t: float, seq: int = 0) -> SimFrame:
+        """The frame ``receiver`` records of one transmission of ``transmitter`` at time t (no tuning check)."""
+        rr, tr = self.radio(receiver), self.radio(transmitter)
+        tun = self.tuning(rr.id)
+        _, _, _, n_streams = self._tx[tr.id]
+        cc, bw = tun.centre_channel, tun.bw_mhz
+        pa = self.paths(tr.id, rr.id, t)
+        h = channel_matrix(pa, rr.array.positions_m, tr.array.positions_m[:n_streams],
+                           subcarrier_frequencies_hz(cc, bw))
+        rng = self.impairments.frame_rng(rr.id, tr.id, seq, round(t * 1e6))
+        rx_off = self.impairments.chain_offsets(rr.id, tun.channel, bw, rr.n_antennas)
+        tx_off = (self.impairments.chain_offsets(tr.id, self._tx[tr.id][1], bw, tr.n_antennas)
+                  if tr.n_antennas > 1 else None)
+        h_imp, p_mw = self.impairments.apply(h, tx_power_dbm=tr.tx_power_dbm, noise_figure_db=rr.noise_figure_db,
+                                             rx_offsets=rx_off, tx_offsets=tx_off, centre_channel=cc, bw_mhz=bw,
+                                             t=t, rng=rng)
+        rssi = self.impairments.rssi_dbm(p_mw, rng)
+        status = None
+        if self.config.phy_status:
+            status = self.impairments.phy_status_bytes(rng, rssi)
+            self.impairments.overwrite_phy_status(h_imp, bw, status)
+        return SimFrame(float(t), rr.rx_id or rr.id, tr.id, tr.mac, h_imp, rssi, int(seq), cc, bw, tun.chanspec,
+                        status)
+
+    def frames(self, receiver: str, t0: float, t1: float) -> list[SimFrame]:
+        """Every frame ``receiver`` hears with ``t0 <= t < t1`` in its current tuning, time-ordered."""
+        rr = self.radio(receiver)
+        heard = {rid for rid in self._tx if self.hears(rr.id, rid)}
+        return [self.frame(rr.id, rid, t, seq) for t, rid, seq in self.transmissions(t0, t1) if rid in heard]
+
+    def datagrams(self, receiver: str, t0: float, t1: float) -> list[tuple[float, bytes]]:
+        """Nexmon payloads ``(t, payload)`` that ``receiver``'s router emits for frames in ``[t0, t1)``."""
+        tun = self.tuning(receiver)
+        cores, streams = mask_bits(tun.core_mask), mask_bits(tun.nss_mask)
+        out: list[tuple[float, bytes]] = []
+        for f in self.frames(receiver, t0, t1):
+            for i, (_, _, payload) in enumerate(frame_payloads(f.csi, mac=f.tx_mac, seq=f.seq, chanspec=f.chanspec,
+                                                               rssi_dbm=f.rssi_dbm, phy_status=f.phy_status,
+                                                               cores=cores, streams=streams)):
+                out.append((f.t + i * DATAGRAM_SPACING_S, payload))
+        return out
+
+    def scan(self, receiver: str, t: float = 0.0) -> list[ScanResult]:
+        """Access points ``receiver`` can see, strongest first (RSSI from the traced channel, 20 MHz beacons)."""
+        rr = self.radio(receiver)
+        noise_dbm = 10 * math.log10(noise_power_mw(20, rr.noise_figure_db))
+        out = []
+        for ap in self.scene.aps:
+            if ap.id == rr.id:
+                continue
+            pa = self.paths(ap.id, rr.id, t)
+            p_mw = 10 ** (ap.tx_power_dbm / 10) * float(np.sum(np.abs(pa.gain) ** 2)) if len(pa) else 0.0
+            rssi = int(round(10 * math.log10(max(p_mw, 1e-30))))
+            if rssi < noise_dbm + 3:
+                continue
+            _, ch, bw, _ = self._tx[ap.id]
+            out.append(ScanResult(ap.ssid, ap.mac, rssi, int(round(noise_dbm)), ch, bw))
+        return sorted(out, key=lambda s: -s.rssi_dbm)
+
+
+__all__ = ["GroundTruth", "ScanResult", "SimFrame", "Simulator", "Tuning"]
