@@ -9,10 +9,16 @@ MSG_SRCS := $(shell find $(MSG_PKG) -type f -not -name '*~' 2>/dev/null)
 DATA     ?= $(or $(WIROS_DATA),../shared/data)
 DEMO_PCAP = $(DATA)/nexmon/rtac86u_3core_20mhz_ch6.pcap
 
-.PHONY: setup venv deps msgs ament sshd test demo clean-stamps
+.PHONY: setup sysdeps venv deps msgs ament sshd test demo clean-stamps
 .DEFAULT_GOAL := setup
+# the steps build on each other (sysdeps before the venv, deps before msgs); keep them in order under -j
+.NOTPARALLEL:
 
-setup: deps msgs ament sshd
+setup: sysdeps deps msgs ament sshd
+
+# venv support, Python headers, g++ and cmake (apt-get when root and something is missing)
+sysdeps:
+	@tools/sysdeps.sh $(PYTHON) $(VENV)
 
 venv: $(VENV)/bin/python
 $(VENV)/bin/python:
@@ -51,7 +57,7 @@ test: setup
 demo: setup
 	$(VENV)/bin/wiros --help
 	@if [ -f "$(DEMO_PCAP)" ]; then \
-	    mkdir -p out && set -x && $(VENV)/bin/wiros decode "$(DEMO_PCAP)" out/; \
+	    mkdir -p out && set -x && $(VENV)/bin/wiros decode "$(DEMO_PCAP)" --out out/rtac86u_3core_20mhz_ch6.npz; \
 	else \
 	    echo "demo: $(DEMO_PCAP) not found (set WIROS_DATA); skipping the decode"; \
 	fi
