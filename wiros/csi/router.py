@@ -15,12 +15,14 @@ Errors are :class:`~wiros.csi.errors.RouterError` subclasses. :func:`with_retrie
 from __future__ import annotations
 
 import base64
+import queue
 import logging
 import random
 import shlex
 import struct
 import threading
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, TypeVar
@@ -445,8 +447,79 @@ def with_retries(fn: Callable[[], T], policy: RetryPolicy = RetryPolicy(), *, cl
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+# --- background worker --------------------------------------------------------------------------------------------
+
+class RouterWorker:
+    """Runs router operations one at a time on a background thread, each with :func:`with_retries`.
+
+    ``submit(name, fn)`` returns a :class:`concurrent.futures.Future`; ``fn`` receives the :class:`RouterClient`.
+    ``on_state(state, message)`` reports ``"ok"``, ``"reconnecting"`` or ``"error"``. The queue is bounded: when it
+    is full, ``submit`` fails the future with :class:`RouterError` instead of blocking the caller.
+    """
+
+    def __init__(self, client: RouterClient, policy: RetryPolicy = RetryPolicy(),
+                 on_state: Callable[[str, str], None] | None = None, max_queue: int = 16) -> None:
+
+        self.client, self.policy = client, policy
+        self.on_state = on_state or (lambda state, message: None)
+        self._queue: "queue.Queue[tuple[str, Callable, object] | None]" = queue.Queue(maxsize=max_queue)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="router-worker", daemon=True)
+        self._thread.start()
+
+    def submit(self, name: str, fn: Callable[[RouterClient], T]):
+        fut: Future = Future()
+        if self._stop.is_set():
+            fut.set_exception(RouterError("router worker is stopped"))
+            return fut
+        try:
+            self._queue.put_nowait((name, fn, fut))
+        except queue.Full:
+            fut.set_exception(RouterError(f"router is busy ({self._queue.maxsize} operations queued); {name} refused"))
+        return fut
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            item = self._queue.get()
+            if item is None:
+                break
+            name, fn, fut = item
+            if not fut.set_running_or_notify_cancel():
+                continue
+
+            def retry_note(n: int, exc: RouterError, delay: float, name: str = name) -> None:
+                self.on_state("reconnecting", f"{name}: {exc}; retry {n} in {delay:.1f} s")
+            try:
+                result = with_retries(lambda: fn(self.client), self.policy, client=self.client,
+                                      sleep=self._stop.wait, on_retry=retry_note, should_stop=self._stop.is_set)
+            except BaseException as exc:  # noqa: BLE001 - reported through the future, the worker keeps running
+                self.on_state("error", f"{name}: {exc}")
+                fut.set_exception(exc)
+            else:
+                self.on_state("ok", f"{name} done")
+                fut.set_result(result)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop after the running operation (its retries are cut short); pending ones fail."""
+
+        self._stop.set()
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None:
+                item[2].set_exception(RouterError("router worker stopped"))
+        try:
+            self._queue.put_nowait(None)
+        except queue.Full:
+            pass
+        self._thread.join(timeout_s)
+        self.client.close()
+
+
 __all__ = [
-    "CsiConfig", "HostKeyError", "HostKeyMismatch", "RetryPolicy", "RouterAuthError", "RouterClient",
+    "RouterWorker", "CsiConfig", "HostKeyError", "HostKeyMismatch", "RetryPolicy", "RouterAuthError", "RouterClient",
     "RouterCommandError", "RouterConnectionLost", "RouterTimeout", "RouterUnreachable", "TRANSIENT_ERRORS",
     "UnknownHostKey", "beacon_command", "chanspec_arg", "configure_command", "csi_params", "iface_for_channel",
     "scan_command", "with_retries",
