@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -31,6 +32,23 @@ from wiros.sim.multipath import to_path_arrays, trace
 from wiros.sim.scene import Radio, Scene
 
 DEFAULT_DURATION_S = 600.0
+
+
+@lru_cache(maxsize=None)
+def _centre(channel: int, bw_mhz: int) -> int:
+    return centre_channel(channel, bw_mhz)
+
+
+@lru_cache(maxsize=None)
+def _chanspec(channel: int, bw_mhz: int) -> int:
+    return encode_chanspec(channel, bw_mhz)
+
+
+@lru_cache(maxsize=None)
+def _freqs(centre: int, bw_mhz: int) -> np.ndarray:
+    f = subcarrier_frequencies_hz(centre, bw_mhz)
+    f.setflags(write=False)
+    return f
 MAX_FRAMES_PER_CALL = 200_000
 
 
@@ -46,11 +64,11 @@ class Tuning:
 
     @property
     def centre_channel(self) -> int:
-        return centre_channel(self.channel, self.bw_mhz)
+        return _centre(self.channel, self.bw_mhz)
 
     @property
     def chanspec(self) -> int:
-        return encode_chanspec(self.channel, self.bw_mhz)
+        return _chanspec(self.channel, self.bw_mhz)
 
 
 @dataclass
@@ -98,6 +116,10 @@ class ScanResult:
     @property
     def snr_db(self) -> int:
         return self.rssi_dbm - self.noise_dbm
+
+
+def nfft_half(bw_mhz: int) -> int:
+    return int(round(bw_mhz * 3.2)) // 2
 
 
 class Simulator:
@@ -213,7 +235,7 @@ class Simulator:
         """Propagation paths from ``tx`` to ``rx`` at time t (AoA in rx array frame, AoD in tx array frame)."""
         tr, rr = self.radio(tx), self.radio(rx)
         _, ch, bw, _ = self._tx[tr.id]
-        carrier = subcarrier_frequencies_hz(centre_channel(ch, bw), bw, np.array([0]))[0]
+        carrier = float(_freqs(_centre(ch, bw), bw)[nfft_half(bw)])
         static = not (tr.is_mobile or rr.is_mobile)
         key = (tr.id, rr.id, carrier)
         if static and key in self._path_cache:
@@ -263,7 +285,7 @@ class Simulator:
             return False
         tun = self.tuning(rr.id)
         _, ch, bw, _ = self._tx[tr.id]
-        if bw != tun.bw_mhz or centre_channel(ch, bw) != tun.centre_channel:
+        if bw != tun.bw_mhz or _centre(ch, bw) != tun.centre_channel:
             return False
         if tun.mac_filter:
             return any(tr.mac[:5] == m[:5] for m in tun.mac_filter)
@@ -277,7 +299,7 @@ class Simulator:
         cc, bw = tun.centre_channel, tun.bw_mhz
         pa = self.paths(tr.id, rr.id, t)
         h = channel_matrix(pa, rr.array.positions_m, tr.array.positions_m[:n_streams],
-                           subcarrier_frequencies_hz(cc, bw))
+                           _freqs(cc, bw))
         rng = self.impairments.frame_rng(rr.id, tr.id, seq, round(t * 1e6))
         rx_off = self.impairments.chain_offsets(rr.id, tun.channel, bw, rr.n_antennas)
         tx_off = (self.impairments.chain_offsets(tr.id, self._tx[tr.id][1], bw, tr.n_antennas)

@@ -94,49 +94,62 @@ def trace(tx_xy: np.ndarray, rx_xy: np.ndarray, segs: Segments, max_order: int =
     """All valid paths from ``tx_xy`` to ``rx_xy`` up to ``max_order`` reflections (LoS first)."""
     tx = np.asarray(tx_xy, dtype=float)
     rx = np.asarray(rx_xy, dtype=float)
-    out: list[TracedPath] = []
-
-    def leg_gain(vertices: np.ndarray, walls: tuple[int, ...]) -> float:
-        loss_db = 0.0
-        for i in range(len(vertices) - 1):
-            skip = tuple(w for j, w in enumerate(walls) if j in (i - 1, i))   # walls at this leg's end points
-            loss_db += crossing_loss_db(vertices[i], vertices[i + 1], segs, skip)
-        refl = np.prod([segs.reflection[w] for w in walls]) if walls else 1.0
-        return float(refl * 10.0 ** (-loss_db / 20.0))
-
+    found: list[tuple[np.ndarray, tuple[int, ...]]] = []
     if np.linalg.norm(rx - tx) > _EPS:
-        v = np.stack([tx, rx])
-        out.append(TracedPath(v, (), leg_gain(v, ())))
+        found.append((np.stack([tx, rx]), ()))
     reflectors = np.flatnonzero(segs.reflection != 0) if len(segs) else np.zeros(0, int)
-    if max_order < 1 or reflectors.size == 0:
-        return out
-    p0, p1 = segs.p0[reflectors], segs.p1[reflectors]
-    img1 = _mirror(tx[None, :], p0, p1)                                   # (W, 2)
-    t, u = _intersect(img1, rx[None, :], p0, p1)
-    ok = (t > _EPS) & (t < 1 - _EPS) & (u > _EPS) & (u < 1 - _EPS)
-    for i in np.flatnonzero(ok):
-        bounce = p0[i] + u[i] * (p1[i] - p0[i])
-        w = (int(reflectors[i]),)
-        v = np.stack([tx, bounce, rx])
-        out.append(TracedPath(v, w, leg_gain(v, w)))
-    if max_order < 2 or reflectors.size < 2:
-        return out
-    n = reflectors.size
-    first, second = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-    mask = first != second
-    first, second = first[mask], second[mask]
-    img2 = _mirror(img1[first], p0[second], p1[second])                   # (pairs, 2)
-    t2, u2 = _intersect(img2, np.broadcast_to(rx, img2.shape), p0[second], p1[second])
-    ok2 = (t2 > _EPS) & (t2 < 1 - _EPS) & (u2 > _EPS) & (u2 < 1 - _EPS)
-    b2 = p0[second] + u2[:, None] * (p1[second] - p0[second])
-    t1, u1 = _intersect(img1[first], b2, p0[first], p1[first])
-    ok2 &= (t1 > _EPS) & (t1 < 1 - _EPS) & (u1 > _EPS) & (u1 < 1 - _EPS)
-    for i in np.flatnonzero(ok2):
-        b1 = p0[first[i]] + u1[i] * (p1[first[i]] - p0[first[i]])
-        w = (int(reflectors[first[i]]), int(reflectors[second[i]]))
-        v = np.stack([tx, b1, b2[i], rx])
-        out.append(TracedPath(v, w, leg_gain(v, w)))
-    return out
+    if max_order >= 1 and reflectors.size:
+        p0, p1 = segs.p0[reflectors], segs.p1[reflectors]
+        img1 = _mirror(tx[None, :], p0, p1)                                   # (W, 2)
+        t, u = _intersect(img1, rx[None, :], p0, p1)
+        ok = (t > _EPS) & (t < 1 - _EPS) & (u > _EPS) & (u < 1 - _EPS)
+        for i in np.flatnonzero(ok):
+            bounce = p0[i] + u[i] * (p1[i] - p0[i])
+            found.append((np.stack([tx, bounce, rx]), (int(reflectors[i]),)))
+        if max_order >= 2 and reflectors.size >= 2:
+            n = reflectors.size
+            first, second = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+            mask = first != second
+            first, second = first[mask], second[mask]
+            img2 = _mirror(img1[first], p0[second], p1[second])               # (pairs, 2)
+            t2, u2 = _intersect(img2, np.broadcast_to(rx, img2.shape), p0[second], p1[second])
+            ok2 = (t2 > _EPS) & (t2 < 1 - _EPS) & (u2 > _EPS) & (u2 < 1 - _EPS)
+            b2 = p0[second] + u2[:, None] * (p1[second] - p0[second])
+            t1, u1 = _intersect(img1[first], b2, p0[first], p1[first])
+            ok2 &= (t1 > _EPS) & (t1 < 1 - _EPS) & (u1 > _EPS) & (u1 < 1 - _EPS)
+            for i in np.flatnonzero(ok2):
+                b1 = p0[first[i]] + u1[i] * (p1[first[i]] - p0[first[i]])
+                found.append((np.stack([tx, b1, b2[i], rx]),
+                              (int(reflectors[first[i]]), int(reflectors[second[i]]))))
+    return _with_gains(found, segs)
+
+
+def _with_gains(found: list[tuple[np.ndarray, tuple[int, ...]]], segs: Segments) -> list[TracedPath]:
+    """Attach reflection products and crossing losses (all legs against all segments in one vectorised test)."""
+    if not found:
+        return []
+    refl = [float(np.prod([segs.reflection[w] for w in walls])) if walls else 1.0 for _, walls in found]
+    loss_db = np.zeros(len(found))
+    lossy = np.flatnonzero(segs.attenuation_db > 0) if len(segs) else np.zeros(0, int)
+    if lossy.size:
+        a, b, owner, skips = [], [], [], []
+        for j, (v, walls) in enumerate(found):
+            for i in range(len(v) - 1):
+                a.append(v[i])
+                b.append(v[i + 1])
+                owner.append(j)
+                skips.append([w for k, w in enumerate(walls) if k in (i - 1, i)])   # walls at the leg's ends
+        a, b = np.array(a)[:, None, :], np.array(b)[:, None, :]
+        t, u = _intersect(a, b, segs.p0[lossy][None], segs.p1[lossy][None])    # (legs, S)
+        hit = (t > _EPS) & (t < 1 - _EPS) & (u >= 0) & (u <= 1)
+        col = {int(s): c for c, s in enumerate(lossy)}
+        for leg, sk in enumerate(skips):
+            for w in sk:
+                if w in col:
+                    hit[leg, col[w]] = False
+        per_leg = hit @ segs.attenuation_db[lossy]
+        np.add.at(loss_db, np.array(owner), per_leg)
+    return [TracedPath(v, walls, r * 10.0 ** (-l / 20.0)) for (v, walls), r, l in zip(found, refl, loss_db)]
 
 
 def to_path_arrays(traced: list[TracedPath], tx_yaw_rad: float, rx_yaw_rad: float, carrier_hz: float,
@@ -146,21 +159,20 @@ def to_path_arrays(traced: list[TracedPath], tx_yaw_rad: float, rx_yaw_rad: floa
     Paths whose gain magnitude is below ``min_amplitude`` are dropped (e.g. fully blocked legs).
     """
     wavelength = SPEED_OF_LIGHT_M_S / carrier_hz
-    gains, delays, aoas, aods, orders = [], [], [], [], []
-    for p in traced:
-        length = p.length_m
-        g = p.amplitude * wavelength / (4.0 * np.pi * max(length, wavelength))
-        if abs(g) <= min_amplitude:
-            continue
-        first = p.vertices[1] - p.vertices[0]
-        last = p.vertices[-2] - p.vertices[-1]
-        gains.append(g)
-        delays.append(length / SPEED_OF_LIGHT_M_S)
-        aods.append(wrap_angle(np.arctan2(first[1], first[0]) - tx_yaw_rad))
-        aoas.append(wrap_angle(np.arctan2(last[1], last[0]) - rx_yaw_rad))
-        orders.append(p.order)
-    return PathArrays(np.asarray(gains, dtype=complex), np.asarray(delays, float), np.asarray(aoas, float),
-                      np.asarray(aods, float), np.asarray(orders, int))
+    if not traced:
+        z = np.zeros(0)
+        return PathArrays(z.astype(complex), z, z, z, z.astype(int))
+    lengths = np.array([p.length_m for p in traced])
+    amp = np.array([p.amplitude for p in traced])
+    first = np.array([p.vertices[1] - p.vertices[0] for p in traced])
+    last = np.array([p.vertices[-2] - p.vertices[-1] for p in traced])
+    gain = amp * wavelength / (4.0 * np.pi * np.maximum(lengths, wavelength))
+    keep = np.abs(gain) > min_amplitude
+    aod = wrap_angle(np.arctan2(first[:, 1], first[:, 0]) - tx_yaw_rad)
+    aoa = wrap_angle(np.arctan2(last[:, 1], last[:, 0]) - rx_yaw_rad)
+    order = np.array([p.order for p in traced])
+    return PathArrays(gain[keep].astype(complex), lengths[keep] / SPEED_OF_LIGHT_M_S, np.atleast_1d(aoa)[keep],
+                      np.atleast_1d(aod)[keep], order[keep])
 
 
 __all__ = ["Segments", "TracedPath", "crossing_loss_db", "to_path_arrays", "trace"]

@@ -26,6 +26,9 @@ YAML layout (every key except ``radios`` entries' ``id``/``position`` is optiona
     devices:
       - {id: phone, mac: "02:00:00:00:02:01", position: [3, 4], rate_hz: 10}   # single antenna by default
     impairments: {sto: true, noise: true, ...}   # overrides of ImpairmentConfig fields
+    capture:                     # what ``wiros sim`` records (default: every receiver in its own tuning)
+      receivers: [robot, ap1]
+      tuning: {ap1: {channel: 36, bw_mhz: 80}}
 
 Channels are *control* channels (as in ``wl chanspec 36/80``). Default receive ids (router IPs, loopback): AP i (1-based,
 file order) -> ``127.0.1.i``, robot j -> ``127.0.0.(j+2)``; devices have no rx_id (they only transmit).
@@ -104,6 +107,7 @@ class Scene:
     obstacles: list[Wall]
     radios: list[Radio]
     impairments: dict = field(default_factory=dict)
+    capture: dict = field(default_factory=dict)
     description: str = ""
     source: str = "<dict>"
 
@@ -183,7 +187,8 @@ class Scene:
     def from_dict(cls, data: Any, source: str = "<dict>") -> "Scene":
         if not isinstance(data, dict):
             raise SceneError(source, "a scene must be a YAML mapping")
-        known = {"name", "description", "walls", "obstacles", "defaults", "aps", "robots", "devices", "impairments"}
+        known = {"name", "description", "walls", "obstacles", "defaults", "aps", "robots", "devices", "impairments",
+                 "capture"}
         unknown = set(data) - known
         if unknown:
             raise SceneError(source, f"unknown top-level keys {sorted(unknown)}; known: {sorted(known)}")
@@ -199,11 +204,12 @@ class Scene:
                 for i, entry in enumerate(entries):
                     radios.append(_parse_radio(entry, kind, i, defaults, f"{key}[{i}]"))
             impairments = _mapping(data.get("impairments") or {}, "impairments")
+            capture = _mapping(data.get("capture") or {}, "capture")
         except SceneError:
             raise
         except (WirosError, ValueError, TypeError, KeyError) as exc:
             raise SceneError(source, str(exc)) from None
-        return cls(str(data.get("name", Path(source).stem)), walls, obstacles, radios, impairments,
+        return cls(str(data.get("name", Path(source).stem)), walls, obstacles, radios, impairments, capture,
                    str(data.get("description", "")), source)
 
 

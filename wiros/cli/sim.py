@@ -1,0 +1,28 @@
+"""``wiros sim SCENARIO --out DIR``: generate a simulated dataset (see :mod:`wiros.sim.scenarios`)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("sim", help="simulate a scenario into captures, poses, odometry and ground truth",
+                              description="Simulate a shipped scene (calibration, kidnapped, slam, iot, enterprise) "
+                                          "or a scene YAML file into DIR.")
+    p.add_argument("scenario", help="shipped scene name or path of a scene YAML file")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from wiros.sim.scenarios import generate
+
+    summary = generate(args.scenario, args.out, duration_s=args.duration, seed=args.seed,
+                       progress=not args.no_progress)
+    for rx_id, n in summary["frames"].items():
+        print(f"{rx_id}: {n} frames")
+    print(f"wrote {summary['out']}")
+    return 0
