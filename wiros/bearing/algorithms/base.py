@@ -1,0 +1,265 @@
+"""The estimator base class, grids, cached steering matrices, peak picking and the uncertainty model.
+
+Every estimator consumes a *window* of :class:`~wiros.bearing.preprocess.Prepared` frames of one transmitter (oldest
+first, the last is the newest; single-frame estimators use only the last) and returns an :class:`Estimate`.
+Steering matrices are cached per (array positions, channel, bandwidth, grid).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import ClassVar, Sequence
+
+import numpy as np
+
+from wiros.arrays import ArrayGeometry
+from wiros.bearing.errors import BadCsi, UnknownAlgorithm
+from wiros.bearing.preprocess import Prepared
+from wiros.bearing.types import Profile
+from wiros.convention import SPEED_OF_LIGHT_M_S, fold_to_front, wrap_angle
+
+SIGMA_FLOOR_RAD = np.deg2rad(1.0)
+
+
+@dataclass
+class Estimate:
+    """One estimator output: angles in rad (convention of :mod:`wiros.convention`), 1-sigma in rad, the profile."""
+
+    aoa_rad: float
+    sigma_aoa_rad: float
+    aod_rad: float | None = None
+    sigma_aod_rad: float | None = None
+    profile: Profile | None = None
+    range_m: float | None = None      # relative path length of the chosen (direct) path, 2-D estimators only
+    n_paths: int | None = None
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Search grid: AoA ``theta_rad`` (n_theta,) and relative path length ``range_m`` (n_range,)."""
+
+    theta_rad: np.ndarray
+    range_m: np.ndarray
+
+    @classmethod
+    def for_array(cls, array: ArrayGeometry, n_theta: int = 181, range_min_m: float = -20.0,
+                  range_max_m: float = 60.0, n_range: int = 100,
+                  theta_min_rad: float | None = None, theta_max_rad: float | None = None) -> "Grid":
+        """A y-axis linear array searches only its front half-plane [−π/2, π/2]; other arrays search [−π, π)."""
+        if theta_min_rad is None or theta_max_rad is None:
+            if array.is_y_axis_linear:
+                theta = np.linspace(-np.pi / 2, np.pi / 2, n_theta)
+            else:
+                theta = np.linspace(-np.pi, np.pi, n_theta, endpoint=False)
+        else:
+            theta = np.linspace(theta_min_rad, theta_max_rad, n_theta)
+        return cls(theta, np.linspace(range_min_m, range_max_m, n_range))
+
+    @property
+    def periodic(self) -> bool:
+        step = self.theta_rad[1] - self.theta_rad[0]
+        return bool(abs(self.theta_rad[-1] + step - self.theta_rad[0] - 2 * np.pi) < 1e-9)
+
+
+@lru_cache(maxsize=64)
+def _steer_cached(pos_bytes: bytes, n_ant: int, theta_bytes: bytes, freq_c: float) -> np.ndarray:
+    pos = np.frombuffer(pos_bytes).reshape(n_ant, 2)
+    theta = np.frombuffer(theta_bytes)
+    k = 2.0 * np.pi * freq_c / SPEED_OF_LIGHT_M_S
+    return np.exp(1j * k * (np.stack([np.cos(theta), np.sin(theta)], 1) @ pos.T))     # (n_theta, M)
+
+
+def angle_steering(positions_m: np.ndarray, theta_rad: np.ndarray, freq_hz: float) -> np.ndarray:
+    """Narrowband steering ``A[i, m] = exp(+j 2π f/c r_m·u(θ_i))`` at one frequency (cached)."""
+    pos = np.ascontiguousarray(positions_m, dtype=float)
+    th = np.ascontiguousarray(theta_rad, dtype=float)
+    return _steer_cached(pos.tobytes(), pos.shape[0], th.tobytes(), float(freq_hz))
+
+
+@lru_cache(maxsize=64)
+def _delay_cached(f_bytes: bytes, r_bytes: bytes) -> np.ndarray:
+    f = np.frombuffer(f_bytes)
+    r = np.frombuffer(r_bytes)
+    return np.exp(-2j * np.pi * np.outer(f, r) / SPEED_OF_LIGHT_M_S)                  # (K, n_range)
+
+
+def delay_steering(baseband_hz: np.ndarray, range_m: np.ndarray) -> np.ndarray:
+    """``T[k, j] = exp(−j 2π f_k d_j / c)``: the delay signature of relative path length d_j (cached)."""
+    return _delay_cached(np.ascontiguousarray(baseband_hz, float).tobytes(),
+                         np.ascontiguousarray(range_m, float).tobytes())
+
+
+def wideband_steering(positions_m: np.ndarray, theta_rad: np.ndarray, freqs_hz: np.ndarray) -> np.ndarray:
+    """Per-subcarrier steering ``(n_theta, K, M)`` (used where the array aperture across the band matters)."""
+    from wiros.convention import steering_vector
+    return steering_vector(positions_m, theta_rad, freqs_hz)
+
+
+def parabolic_offset(y_minus: float, y0: float, y_plus: float) -> float:
+    """Vertex offset in grid steps (−0.5..0.5) of a parabola through three samples around a maximum."""
+    den = y_minus - 2.0 * y0 + y_plus
+    if den >= 0 or not np.isfinite(den):
+        return 0.0
+    return float(np.clip(0.5 * (y_minus - y_plus) / den, -0.5, 0.5))
+
+
+def refine_peak_1d(p: np.ndarray, i: int, periodic: bool) -> float:
+    """Sub-grid position of the maximum near index i (parabolic on the log power)."""
+    n = p.size
+    if periodic:
+        lo, hi = p[(i - 1) % n], p[(i + 1) % n]
+    else:
+        if i == 0 or i == n - 1:
+            return float(i)
+        lo, hi = p[i - 1], p[i + 1]
+    eps = 1e-300
+    return i + parabolic_offset(np.log(lo + eps), np.log(p[i] + eps), np.log(hi + eps))
+
+
+def interp_grid(grid: np.ndarray, x: float) -> float:
+    step = grid[1] - grid[0]
+    return float(grid[0] + step * x)
+
+
+def pick_direct_path(power: np.ndarray, grid: Grid, rel_threshold: float = 0.5) -> tuple[float, float, int, int]:
+    """The direct path of a 2-D (θ, d) profile: the *earliest* range whose peak is at least ``rel_threshold`` of
+    the global maximum and a local maximum in range; then the best θ at that range, both refined sub-grid.
+    Returns (theta_rad, range_m, i_theta, j_range)."""
+    range_profile = power.max(axis=0)
+    top = range_profile.max()
+    n = range_profile.size
+    j_best = int(np.argmax(range_profile))
+    for j in range(n):
+        if range_profile[j] >= rel_threshold * top and (j == n - 1 or range_profile[j] >= range_profile[j + 1]) \
+                and (j == 0 or range_profile[j] >= range_profile[j - 1]):
+            j_best = j
+            break
+    i_best = int(np.argmax(power[:, j_best]))
+    ti = refine_peak_1d(power[:, j_best], i_best, grid.periodic)
+    rj = refine_peak_1d(power[i_best, :], j_best, False)
+    return interp_grid(grid.theta_rad, ti), interp_grid(grid.range_m, rj), i_best, j_best
+
+
+def aoa_sigma(positions_m: np.ndarray, theta_rad: float, freq_hz: float, snr: float, n_eff: float) -> float:
+    """CRB-like 1-sigma AoA (rad) of one path at per-element SNR ``snr`` with ``n_eff`` independent snapshots:
+    ``var = 1 / (2 · snr · n_eff · Σ_m (k · ∂(r_m·u)/∂θ − mean)²)``, plus a floor for residual model error."""
+    k = 2.0 * np.pi * freq_hz / SPEED_OF_LIGHT_M_S
+    d = np.asarray(positions_m) @ np.array([-np.sin(theta_rad), np.cos(theta_rad)]) * k
+    spread = float(np.sum((d - d.mean()) ** 2))
+    if spread <= 0 or snr <= 0 or n_eff <= 0:
+        return float(np.pi)
+    var = 1.0 / (2.0 * snr * n_eff * spread)
+    return float(min(np.pi, np.sqrt(var + SIGMA_FLOOR_RAD ** 2)))
+
+
+def spatial_snr(csi: np.ndarray) -> float:
+    """Ratio of the dominant eigenvalue of the spatial covariance to the mean of the others (per element)."""
+    x = csi.transpose(1, 0, 2).reshape(csi.shape[1], -1)
+    w = np.linalg.eigvalsh(x @ x.conj().T)[::-1].real
+    m = w.size
+    rest = max(float(w[1:].mean()) if m > 1 else 0.0, 1e-12 * float(w[0]) + 1e-300)
+    return max(float(w[0] - rest) / (m * rest), 0.0)
+
+
+class BearingEstimator:
+    """Base class. Subclasses set ``name``, ``profile_kind`` and implement :meth:`estimate_window`."""
+
+    name: ClassVar[str] = ""
+    profile_kind: ClassVar[str] = "aoa_range"
+    uses_window: ClassVar[bool] = True
+
+    def __init__(self, array: ArrayGeometry, grid: Grid | None = None, direct_path_threshold: float = 0.5,
+                 sigma_scale: float = 1.0, **options) -> None:
+        self.array = array
+        self.grid = grid or Grid.for_array(array)
+        self.direct_path_threshold = float(direct_path_threshold)
+        self.sigma_scale = float(sigma_scale)
+        self.options = options
+
+    def positions(self, p: Prepared) -> np.ndarray:
+        return self.array.positions_m[p.rx_chains]
+
+    def estimate(self, window: Prepared | Sequence[Prepared], with_profile: bool = True) -> Estimate:
+        """Estimate from one prepared frame or a window of them (oldest first)."""
+        frames = [window] if isinstance(window, Prepared) else list(window)
+        if not frames:
+            raise BadCsi("empty window", "empty_window")
+        newest = frames[-1]
+        if newest.rx_chains.max() >= self.array.n_antennas:
+            raise BadCsi(f"frame has chain {int(newest.rx_chains.max())} but array {self.array.name!r} has "
+                         f"{self.array.n_antennas} antennas", "array_mismatch")
+        frames = [f for f in frames if np.array_equal(f.rx_chains, newest.rx_chains) and f.chan == newest.chan
+                  and f.bw_mhz == newest.bw_mhz] if self.uses_window else [newest]
+        est = self.estimate_window(frames, with_profile)
+        if not np.isfinite(est.aoa_rad):
+            raise BadCsi("estimator produced a non-finite angle", "nonfinite_estimate")
+        est.aoa_rad = self.fold(est.aoa_rad)
+        est.sigma_aoa_rad = float(min(np.pi, est.sigma_aoa_rad * self.sigma_scale))
+        return est
+
+    def fold(self, theta: float) -> float:
+        return float(fold_to_front(theta)) if self.array.is_y_axis_linear else float(wrap_angle(theta))
+
+    def estimate_window(self, frames: list[Prepared], with_profile: bool) -> Estimate:
+        raise NotImplementedError
+
+    # helpers shared by the 2-D estimators ------------------------------------------------------------------
+    def steering(self, p: Prepared) -> tuple[np.ndarray, np.ndarray]:
+        centre = float(np.mean(p.freqs_hz))
+        return angle_steering(self.positions(p), self.grid.theta_rad, centre), \
+            delay_steering(p.baseband_hz, self.grid.range_m)
+
+    def profile_2d(self, vectors: np.ndarray, p: Prepared) -> np.ndarray:
+        """Σ_c |Σ_km conj(A[θ,m] T[k,d]) X_c[k,m]|² for X_c = vectors[c] (K, M): (n_theta, n_range)."""
+        a, tau = self.steering(p)
+        y = np.einsum("ckm,kd->cmd", vectors, tau.conj(), optimize=True)  # (C, M, n_range): delay matched filter
+        z = np.einsum("tm,cmd->ctd", a.conj(), y, optimize=True)           # (C, n_theta, n_range)
+        return np.sum(z.real ** 2 + z.imag ** 2, axis=0)
+
+    def finish_2d(self, power: np.ndarray, frames: list[Prepared], with_profile: bool, snr: float | None = None,
+                  n_paths: int | None = None) -> Estimate:
+        newest = frames[-1]
+        theta, rng, _, _ = pick_direct_path(power, self.grid, self.direct_path_threshold)
+        if snr is None:
+            snr = spatial_snr(newest.csi)
+        sigma = aoa_sigma(self.positions(newest), theta, float(np.mean(newest.freqs_hz)), snr, len(frames))
+        prof = Profile(power, self.grid.theta_rad, self.grid.range_m, "aoa_range") if with_profile else None
+        return Estimate(theta, sigma, profile=prof, range_m=rng, n_paths=n_paths)
+
+
+REGISTRY: dict[str, type[BearingEstimator]] = {}
+
+
+def register(cls: type[BearingEstimator]) -> type[BearingEstimator]:
+    """Class decorator adding an estimator to the name -> class registry."""
+    REGISTRY[cls.name] = cls
+    return cls
+
+
+def get_estimator(name: str) -> type[BearingEstimator]:
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise UnknownAlgorithm(f"unknown bearing algorithm {name!r}; known: {sorted(REGISTRY)}") from None
+
+
+def make_estimator(name: str, array: ArrayGeometry, **kwargs) -> BearingEstimator:
+    """Instantiate a registered estimator by name."""
+    return get_estimator(name)(array, **kwargs)
+
+
+def mdl_order(eigvals_desc: np.ndarray, n_snapshots: int, max_order: int | None = None) -> int:
+    """Number of signals by the MDL criterion (Wax & Kailath) from eigenvalues sorted in descending order."""
+    lam = np.maximum(np.asarray(eigvals_desc, float), 1e-300)
+    p = lam.size
+    max_order = p - 1 if max_order is None else min(max_order, p - 1)
+    best, best_k = np.inf, 1
+    for k in range(0, max_order + 1):
+        tail = lam[k:]
+        geo = np.exp(np.mean(np.log(tail)))
+        ari = np.mean(tail)
+        mdl = -n_snapshots * (p - k) * np.log(geo / ari) + 0.5 * k * (2 * p - k) * np.log(n_snapshots)
+        if mdl < best:
+            best, best_k = mdl, k
+    return max(1, best_k)
