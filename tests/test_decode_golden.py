@@ -34,7 +34,7 @@ def test_autoscale_equals_matlab_reference_exactly(name):
 
 def test_43455c0_int16_equals_reference_on_unpadded_frames():
     records, datagrams = _decode_all("example_43455c0", autoscale=True)
-    padded = np.array(records.record_bytes) != 1084
+    padded = records.record_bytes != 1084
     assert padded.sum() == 18  # real captures carry 4 bytes of Ethernet trailer on some frames
     decoded = np.stack([d.csi for d in datagrams])
     ref = _reference("example_43455c0")
@@ -134,3 +134,10 @@ def test_batch_decode_equals_streaming_decode():
         assert batch.mac.tolist() == [d.mac for d in datagrams]
         assert batch.seq.tolist() == [d.seq for d in datagrams]
         assert [batch.datagram(i) .core for i in range(len(batch))] == [d.core for d in datagrams]
+
+
+def test_batch_decode_of_capture_records_equals_list_decode():
+    records = read_udp(data_file("nexmon/rtac86u_3core_20mhz_ch6_3tx.pcap"))
+    direct, _ = decode_batch(records)
+    listed, _ = decode_batch(records.payloads, records.t, records.src.tolist())
+    assert np.array_equal(direct[64].csi, listed[64].csi) and direct[64].src.tolist() == listed[64].src.tolist()

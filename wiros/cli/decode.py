@@ -38,8 +38,7 @@ def run(args: argparse.Namespace) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     if args.per_datagram:
         records = read_udp(args.capture)
-        batches, drops = decode_batch(records.payloads, records.t, records.src, chip=args.chip,
-                                      autoscale=args.autoscale)
+        batches, drops = decode_batch(records, chip=args.chip, autoscale=args.autoscale)
         if len(batches) > 1:
             raise CaptureError(args.capture, f"mixed bandwidths (nfft {sorted(batches)}); decode them separately")
         if not batches:

@@ -34,7 +34,7 @@ def iter_pcap_frames(path: str | Path, *, chip: str | None = None, autoscale: bo
     """Frames of a nexmon capture, in arrival order. ``rx_id`` defaults to each datagram's source IP."""
     stats = stats if stats is not None else CaptureStats()
     records = read_udp(path)
-    batches, drops = decode_batch(records.payloads, records.t, records.src, chip=chip, autoscale=autoscale)
+    batches, drops = decode_batch(records, chip=chip, autoscale=autoscale)
     stats.drops.update(drops)
     if records.skipped:
         stats.drops["not_nexmon_udp"] += records.skipped

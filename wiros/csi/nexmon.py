@@ -201,15 +201,27 @@ def _float_table(nman: int, nexp: int) -> np.ndarray:
     return table
 
 
+_CHUNK_WORDS = 8192  # keeps the temporaries in cache: ~2x faster than whole-array passes
+
+
 def _unpack_float_lut(words: np.ndarray, nman: int, nexp: int) -> np.ndarray:
     table = _float_table(nman, nexp)
-    w = words.view(np.int32)
-    code_mask = (1 << nman) - 1
-    exponent = (w & ((1 << nexp) - 1)) << nman
-    out = np.empty(words.shape, dtype=np.complex128)
-    out.real = table[((w >> (nexp + nman)) & code_mask) | exponent]
-    out.imag = table[((w >> nexp) & code_mask) | exponent]
-    return out
+    w = np.ascontiguousarray(words).view(np.int32).reshape(-1)
+    out = np.empty(w.size, dtype=np.complex128)
+    out_pairs = out.view(np.float64).reshape(-1, 2)
+    code_mask, exp_mask = (1 << nman) - 1, (1 << nexp) - 1
+    n_chunk = min(_CHUNK_WORDS, w.size)
+    exponent, index, value = np.empty(n_chunk, np.int32), np.empty(n_chunk, np.int32), np.empty(n_chunk)
+    for start in range(0, w.size, _CHUNK_WORDS):
+        chunk = w[start:start + _CHUNK_WORDS]
+        n = chunk.size
+        e, i, v = exponent[:n], index[:n], value[:n]
+        np.left_shift(np.bitwise_and(chunk, exp_mask, out=e), nman, out=e)
+        for column, shift in ((0, nexp + nman), (1, nexp)):
+            np.bitwise_or(np.bitwise_and(np.right_shift(chunk, shift, out=i), code_mask, out=i), e, out=i)
+            np.take(table, i, out=v)
+            out_pairs[start:start + n, column] = v
+    return out.reshape(np.shape(words))
 
 
 def decode_datagram(payload: bytes | memoryview, *, chip: str | None = None, autoscale: bool = False,
@@ -309,14 +321,28 @@ _HDR_DTYPE = np.dtype([("m0", "u1"), ("m1", "u1"), ("rssi", "i1"), ("fc", "u1"),
                        ("csiconf", "<u2"), ("chanspec", "<u2"), ("chip", "<u2")])
 
 
-def decode_batch(payloads: list[bytes], t: np.ndarray | None = None, src: list[str] | None = None, *,
-                 chip: str | None = None, autoscale: bool = False) -> tuple[dict[int, DatagramBatch], dict[str, int]]:
-    """Decode many payloads at once. Returns ``({nfft: batch}, drops_by_reason)``; row order within a batch follows
-    the input order. Datagrams are validated exactly as :func:`decode_datagram` does."""
-    n = len(payloads)
-    t = np.zeros(n) if t is None else np.asarray(t, dtype=float)
-    src_arr = np.asarray(src if src is not None else [""] * n, dtype=object)
-    lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=n)
+def decode_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = None, src: list[str] | None = None,
+                 *, chip: str | None = None, autoscale: bool = False
+                 ) -> tuple[dict[int, DatagramBatch], dict[str, int]]:
+    """Decode many payloads at once: a list of ``bytes`` (with optional times and sources) or the
+    :class:`~wiros.csi.pcap.UdpRecords` of a capture. Returns ``({nfft: batch}, drops_by_reason)``; row order within
+    a batch follows the input order. Datagrams are validated exactly as :func:`decode_datagram` does."""
+    if hasattr(payloads, "rows"):  # UdpRecords: gather straight from the capture buffer
+        records = payloads
+        n = len(records)
+        t, src_arr, lengths = records.t, np.asarray(records.src, dtype=object), records.length
+
+        def gather(idx: np.ndarray, width: int, skip: int = 0) -> np.ndarray:
+            return records.rows(idx, width, skip)
+    else:
+        n = len(payloads)
+        t = np.zeros(n) if t is None else np.asarray(t, dtype=float)
+        src_arr = np.asarray(src if src is not None else [""] * n, dtype=object)
+        lengths = np.fromiter((len(p) for p in payloads), dtype=np.int64, count=n)
+
+        def gather(idx: np.ndarray, width: int, skip: int = 0) -> np.ndarray:
+            joined = np.frombuffer(b"".join(payloads[i][skip:skip + width] for i in idx), dtype=np.uint8)
+            return joined.reshape(idx.size, width)
     drops: dict[str, int] = {}
     out: dict[int, DatagramBatch] = {}
 
@@ -328,8 +354,7 @@ def decode_batch(payloads: list[bytes], t: np.ndarray | None = None, src: list[s
     drop(OversizedDatagram.reason, np.count_nonzero(lengths > MAX_PAYLOAD_BYTES))
     for length in np.unique(lengths[(lengths >= HEADER_BYTES + 256) & (lengths <= MAX_PAYLOAD_BYTES)]):
         idx = np.flatnonzero(lengths == length)
-        raw = np.frombuffer(b"".join(payloads[i] for i in idx), dtype=np.uint8).reshape(idx.size, int(length))
-        hdr = raw[:, :HEADER_BYTES].copy().view(_HDR_DTYPE)[:, 0]
+        hdr = gather(idx, HEADER_BYTES).view(_HDR_DTYPE)[:, 0]
         ok = (hdr["m0"] == 0x11) & (hdr["m1"] == 0x11)
         drop(BadMagic.reason, np.count_nonzero(~ok))
         bw = np.zeros(idx.size, dtype=np.int64)
@@ -365,7 +390,7 @@ def decode_batch(payloads: list[bytes], t: np.ndarray | None = None, src: list[s
         if not ok.any():
             continue
         rows = np.flatnonzero(ok)
-        words = np.ascontiguousarray(raw[rows, HEADER_BYTES:]).view("<u4")
+        words = gather(idx[rows], int(length) - HEADER_BYTES, HEADER_BYTES).view("<u4")
         names = np.unique(chips[rows])
         if names.size == 1:
             csi = unpack_words(words, str(names[0]), autoscale)
