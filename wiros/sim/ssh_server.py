@@ -14,6 +14,7 @@ from __future__ import annotations
 import hmac
 import socket
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -23,14 +24,20 @@ from wiros.sim.router import require_loopback
 from wiros.sim.sshd import KeyFiles, ensure_keys, known_hosts_line
 
 EXEC_WAIT_S = 10.0
+IDLE_TIMEOUT_S = 600.0
 MAX_CONNECTIONS = 32
 
 
 class _ServerInterface(paramiko.ServerInterface):
     def __init__(self, owner: "ParamikoRouterServer") -> None:
         self.owner = owner
-        self.command: str | None = None
-        self.exec_event = threading.Event()
+        self.commands: dict[int, str] = {}
+        self.exec_events: dict[int, threading.Event] = {}
+        self._lock = threading.Lock()
+
+    def exec_event(self, chanid: int) -> threading.Event:
+        with self._lock:
+            return self.exec_events.setdefault(chanid, threading.Event())
 
     def get_allowed_auths(self, username: str) -> str:
         return "publickey,password" if self.owner.password else "publickey"
@@ -48,10 +55,10 @@ class _ServerInterface(paramiko.ServerInterface):
         return paramiko.OPEN_SUCCEEDED if kind == "session" else paramiko.OPEN_FAILED_ADMINISTRATIVELY_PROHIBITED
 
     def check_channel_exec_request(self, channel: paramiko.Channel, command: bytes) -> bool:
-        if self.command is not None:
+        if channel.get_id() in self.commands:
             return False
-        self.command = command.decode("utf-8", "replace")
-        self.exec_event.set()
+        self.commands[channel.get_id()] = command.decode("utf-8", "replace")
+        self.exec_event(channel.get_id()).set()
         return True
 
     def check_channel_shell_request(self, channel: paramiko.Channel) -> bool:
@@ -115,6 +122,7 @@ class ParamikoRouterServer:
             t.start()
 
     def _serve(self, conn: socket.socket) -> None:
+        """One connection: any number of sessions, each one exec (like sshd with a ForceCommand)."""
         transport = paramiko.Transport(conn)
         with self._lock:
             self._transports.add(transport)
@@ -125,28 +133,40 @@ class ParamikoRouterServer:
                 transport.start_server(server=iface)
             except (paramiko.SSHException, EOFError, OSError):
                 return
-            chan = transport.accept(timeout=EXEC_WAIT_S)
-            if chan is None or not iface.exec_event.wait(EXEC_WAIT_S):
-                return
-            from wiros.sim.shell import run_command
-            res = run_command(iface.command or "", self.router,
-                              cancelled=lambda: chan.closed or self._stop.is_set() or not transport.is_active())
-            if res.rc == 255 and not getattr(self.router, "online", True):
-                return                                   # rebooting: drop the session like the real router
-            try:
-                if res.stdout:
-                    chan.sendall(res.stdout.encode())
-                if res.stderr:
-                    chan.sendall_stderr(res.stderr.encode())
-                chan.send_exit_status(res.rc)
-                chan.shutdown_write()
-                chan.close()
-            except (OSError, EOFError, paramiko.SSHException):
-                pass
+            idle_deadline = time.monotonic() + IDLE_TIMEOUT_S
+            while transport.is_active() and not self._stop.is_set() and time.monotonic() < idle_deadline:
+                chan = transport.accept(timeout=0.2)
+                if chan is None:
+                    continue
+                idle_deadline = time.monotonic() + IDLE_TIMEOUT_S
+                threading.Thread(target=self._session, args=(transport, iface, chan), daemon=True,
+                                 name="ssh-session").start()
         finally:
             transport.close()
             with self._lock:
                 self._transports.discard(transport)
+
+    def _session(self, transport: paramiko.Transport, iface: _ServerInterface, chan: paramiko.Channel) -> None:
+        from wiros.sim.shell import run_command
+        try:
+            if not iface.exec_event(chan.get_id()).wait(EXEC_WAIT_S):
+                return
+            command = iface.commands.get(chan.get_id(), "")
+            res = run_command(command, self.router,
+                              cancelled=lambda: chan.closed or self._stop.is_set() or not transport.is_active())
+            if res.rc == 255 and not getattr(self.router, "online", True):
+                transport.close()                         # rebooting: drop the connection like the real router
+                return
+            if res.stdout:
+                chan.sendall(res.stdout.encode())
+            if res.stderr:
+                chan.sendall_stderr(res.stderr.encode())
+            chan.send_exit_status(res.rc)
+            chan.shutdown_write()
+        except (OSError, EOFError, paramiko.SSHException):
+            pass
+        finally:
+            chan.close()
 
     def stop(self) -> None:
         """Refuse new connections and drop the open ones."""
