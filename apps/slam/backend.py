@@ -1,0 +1,499 @@
+"""The iSAM2 back end of wiros SLAM (P2SLAM-style): odometry keyframes plus robot-side and AP-side bearings.
+
+ROS-free; the ``wiros slam`` CLI, the ``slam_node`` and the tests all drive :class:`SlamBackend`.
+
+Model:
+
+- Variables: robot keyframes ``x<k>`` (Pose2) and access points ``a<j>`` (Pose2: position *and* array yaw unknown).
+- Gauge: a tight prior on ``x0`` at the first odometry pose, so the map frame is the odometry frame at start and no
+  trajectory alignment is needed (or allowed) when scoring.
+- Odometry: ``BetweenFactorPose2`` between consecutive keyframes (selected by distance, angle or time), with a
+  diagonal noise proportional to the increment.
+- Bearings: ``BearingFactorPose2`` robot→AP (AoA at the robot) and AP→robot (AoA at the AP). A bearing is attached
+  to the nearest keyframe in time; the odometry increment between the keyframe and the bearing time is folded into
+  the measurement using the current estimate of the range (exact for the ray direction, second-order in the range).
+- Robustness: RSSI threshold, innovation (Mahalanobis) gating against the current estimate once an AP is settled,
+  and an M-estimator (Cauchy by default) on every bearing factor.
+- New APs: bearings are buffered until a multi-ray intersection has enough parallax (:mod:`wiros_slam.apinit`); the AP
+  then enters with a weak prior (or the APS YAML prior when asked), so iSAM2 never sees an indeterminate system.
+"""
+
+from __future__ import annotations
+
+import bisect
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import gtsam
+import numpy as np
+
+from wiros.convention import wrap_angle
+from wiros.errors import ParameterError
+from wiros.factors import CENTRED, ArrayMount, bearing_factor, weak_pose_prior
+
+from .apinit import init_ap_pose
+
+X = gtsam.symbol_shorthand.X
+A = gtsam.symbol_shorthand.A
+
+
+class BearingLike(Protocol):
+    """What the back end reads from a bearing (``wiros.bearing.types.Bearing`` fits)."""
+
+    t: float
+    rx_id: str
+    txmac: str
+    rssi_dbm: float
+    aoa_rad: float
+    sigma_aoa_rad: float
+
+
+@dataclass
+class SlamConfig:
+    """Tuning of :class:`SlamBackend`. Defaults suit a ground robot at ~0.5 m/s with ~7° median bearing error."""
+
+    kf_dist_m: float = 0.5
+    kf_angle_rad: float = np.deg2rad(20.0)
+    kf_dt_s: float = 2.0
+    odom_sigma_xy_per_m: float = 0.05
+    odom_sigma_yaw_per_rad: float = 0.05
+    odom_sigma_yaw_per_m: float = 0.02
+    odom_sigma_min_xy_m: float = 0.005
+    odom_sigma_min_yaw_rad: float = 0.002
+    origin_sigma_xy_m: float = 1e-3
+    origin_sigma_yaw_rad: float = 1e-3
+    robust: str = "cauchy"                 # "cauchy", "huber" or "none"
+    robust_k: float = 2.0                  # in units of sigma
+    bearing_sigma_min_rad: float = np.deg2rad(2.0)
+    bearing_sigma_scale: float = 1.0
+    min_rssi_dbm: float = -95.0
+    gate_k: float = 3.0                    # innovation gate, in combined sigmas
+    gate_after_factors: int = 40           # gate an AP's bearings only once it has this many factors
+    init_min_bearings: int = 30
+    init_min_parallax_rad: float = np.deg2rad(30.0)
+    init_max_sigma_m: float = 0.75
+    init_min_inlier_frac: float = 0.7
+    init_every: int = 10                   # retry the AP initialisation every this many new buffered bearings
+    ap_weak_prior_sigma_xy_m: float = 20.0
+    ap_weak_prior_sigma_yaw_rad: float = np.pi
+    use_ap_priors: bool = False
+    ap_prior_sigma_xy_m: float = 0.5
+    ap_prior_sigma_yaw_rad: float = np.deg2rad(10.0)
+    robot_mount: ArrayMount = CENTRED     # robot array on the base: yaw offset + lever arm
+    robot_array_linear: bool = False
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    extra_updates_on_init: int = 3
+    cov_refresh_keyframes: int = 10
+
+    def __post_init__(self) -> None:
+        if self.robust not in ("cauchy", "huber", "none"):
+            raise ParameterError(f"robust must be cauchy, huber or none, not {self.robust!r}")
+        for name in ("kf_dist_m", "kf_angle_rad", "kf_dt_s", "bearing_sigma_min_rad", "gate_k", "robust_k"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"{name} must be > 0, got {getattr(self, name)!r}")
+
+
+@dataclass
+class ApSpec:
+    """An access point as listed in the APS YAML. ``xy_m``/``yaw_rad`` are only used as priors when asked."""
+
+    id: str
+    rx_id: str
+    mac: str
+    xy_m: np.ndarray | None = None
+    yaw_rad: float | None = None
+    array_linear: bool = False
+
+
+@dataclass
+class _Obs:
+    """One bearing, attached to keyframe ``kf`` with the odometry increment ``delta`` from it to the bearing time."""
+
+    robot_side: bool
+    kf: int
+    delta: gtsam.Pose2
+    local_rad: float        # AoA in the receiving array's frame (robot array or AP array)
+    sigma_rad: float
+    linear: bool
+
+
+@dataclass
+class _ApState:
+    spec: ApSpec
+    index: int
+    initialised: bool = False
+    buffer: list[_Obs] = field(default_factory=list)
+    n_since_try: int = 0
+    n_factors: int = 0
+    xy: np.ndarray | None = None
+    yaw: float = 0.0
+    cov: np.ndarray = field(default_factory=lambda: np.diag([100.0, 100.0, 10.0]))
+
+
+class SlamBackend:
+    """Incremental P2SLAM-style estimator. Feed odometry and bearings in (roughly) time order."""
+
+    def __init__(self, aps: list[ApSpec], robot_id: str, robot_mac: str | None = None,
+                 config: SlamConfig | None = None) -> None:
+        self.cfg = config or SlamConfig()
+        self.robot_id = robot_id
+        self.robot_mac = robot_mac.lower() if robot_mac else None
+        self.aps = [_ApState(spec, j) for j, spec in enumerate(aps)]
+        self._ap_by_mac = {s.spec.mac.lower(): s for s in self.aps}
+        self._ap_by_rx = {s.spec.rx_id: s for s in self.aps}
+        if len(self._ap_by_mac) != len(aps) or len(self._ap_by_rx) != len(aps):
+            raise ParameterError("AP MACs and rx_ids must be unique")
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
+        params.relinearizeSkip = self.cfg.relinearize_skip
+        self.isam = gtsam.ISAM2(params)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        # odometry samples (all) and keyframes
+        self._odom_t: list[float] = []
+        self._odom_pose: list[gtsam.Pose2] = []
+        self.kf_t: list[float] = []
+        self._kf_odom: list[gtsam.Pose2] = []
+        self._kf_est: list[gtsam.Pose2] = []       # latest estimate of each keyframe (refreshed lazily)
+        self._pending: list[tuple[float, int, BearingLike]] = []
+        self._seq = 0
+        self._rob_cov = np.diag([1e-6, 1e-6, 1e-6])
+        self.update_times_s: list[float] = []
+        self.stats: dict[str, int] = {k: 0 for k in (
+            "bearings_in", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
+            "dropped_bad_value", "gated", "factors", "buffered", "ap_initialised")}
+
+    # ------------------------------------------------------------------ inputs
+    def add_odometry(self, t: float, x: float, y: float, yaw: float) -> int | None:
+        """Add an odometry pose (odom frame). Returns the new keyframe index if this sample became a keyframe."""
+        if not all(np.isfinite(v) for v in (t, x, y, yaw)):
+            self.stats["dropped_bad_value"] += 1
+            return None
+        if self._odom_t and t <= self._odom_t[-1]:
+            return None
+        pose = gtsam.Pose2(x, y, yaw)
+        self._odom_t.append(t)
+        self._odom_pose.append(pose)
+        new_kf = None
+        if not self.kf_t:
+            new_kf = self._add_keyframe(t, pose, first=True)
+        else:
+            d = self._kf_odom[-1].between(pose)
+            if (np.hypot(d.x(), d.y()) >= self.cfg.kf_dist_m or abs(d.theta()) >= self.cfg.kf_angle_rad
+                    or t - self.kf_t[-1] >= self.cfg.kf_dt_s):
+                new_kf = self._add_keyframe(t, pose)
+        self._drain_pending()
+        if new_kf is not None:
+            self._update()
+        return new_kf
+
+    def add_bearing(self, b: BearingLike) -> None:
+        """Queue a bearing; it is used once odometry covers its time stamp."""
+        self.stats["bearings_in"] += 1
+        if not (np.isfinite(b.t) and np.isfinite(b.aoa_rad)):
+            self.stats["dropped_bad_value"] += 1
+            return
+        if self._odom_t and b.t < self._odom_t[0]:
+            self.stats["dropped_before_odom"] += 1
+            return
+        self._seq += 1
+        bisect.insort(self._pending, (float(b.t), self._seq, b), key=lambda e: (e[0], e[1]))
+        if self._odom_t and b.t <= self._odom_t[-1]:
+            self._drain_pending()
+
+    def flush(self, n_updates: int = 3) -> None:
+        """Use every queued bearing that odometry covers and run a few more iSAM2 iterations."""
+        self._drain_pending()
+        self._update()
+        for _ in range(max(0, n_updates - 1)):
+            self.isam.update()
+        self._refresh_estimates()
+
+    # ------------------------------------------------------------------ outputs
+    def keyframes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Keyframe times (s) and optimised poses (K, 3) as x, y, yaw in the map frame."""
+        self._refresh_estimates()
+        poses = np.array([[p.x(), p.y(), p.theta()] for p in self._kf_est]).reshape(-1, 3)
+        return np.asarray(self.kf_t), poses
+
+    def corrected_odometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every odometry sample corrected by the map->odom transform interpolated between its bracketing keyframes."""
+        self._refresh_estimates()
+        corr = [e.compose(o.inverse()) for e, o in zip(self._kf_est, self._kf_odom)]
+        kt = np.asarray(self.kf_t)
+        out = np.empty((len(self._odom_t), 3))
+        for i, (t, o) in enumerate(zip(self._odom_t, self._odom_pose)):
+            k = min(max(bisect.bisect_right(self.kf_t, t) - 1, 0), len(corr) - 1)
+            c = corr[k]
+            if k + 1 < len(corr) and kt[k + 1] > kt[k]:
+                s = (t - kt[k]) / (kt[k + 1] - kt[k])
+                c = c.compose(gtsam.Pose2.Expmap(s * gtsam.Pose2.Logmap(c.between(corr[k + 1]))))
+            p = c.compose(o)
+            out[i] = (p.x(), p.y(), p.theta())
+        return np.asarray(self._odom_t), out
+
+    def map_to_odom(self) -> gtsam.Pose2:
+        """The correction T_map_odom = est(last keyframe) · odom(last keyframe)⁻¹."""
+        if not self.kf_t:
+            return gtsam.Pose2()
+        est = self.isam.calculateEstimatePose2(X(len(self.kf_t) - 1)) if self.isam.valueExists(
+            X(len(self.kf_t) - 1)) else self._kf_est[-1]
+        return est.compose(self._kf_odom[-1].inverse())
+
+    def current_pose(self) -> tuple[float, gtsam.Pose2, np.ndarray]:
+        """(t, corrected pose of the latest odometry sample, 3x3 covariance of the latest keyframe)."""
+        if not self._odom_t:
+            raise ParameterError("no odometry yet")
+        return self._odom_t[-1], self.map_to_odom().compose(self._odom_pose[-1]), self._rob_cov.copy()
+
+    def ap_estimates(self) -> dict[str, tuple[np.ndarray, float, np.ndarray]]:
+        """Initialised APs: id -> (xy_m, yaw_rad, 3x3 covariance of x, y, yaw)."""
+        out = {}
+        for s in self.aps:
+            if s.initialised and self.isam.valueExists(A(s.index)):
+                p = self.isam.calculateEstimatePose2(A(s.index))
+                cov = self.isam.marginalCovariance(A(s.index))
+                out[s.spec.id] = (np.array([p.x(), p.y()]), float(p.theta()), np.asarray(cov))
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _add_keyframe(self, t: float, odom: gtsam.Pose2, first: bool = False) -> int:
+        k = len(self.kf_t)
+        if first:
+            est = odom
+            self._graph.add(gtsam.PriorFactorPose2(X(0), odom, gtsam.noiseModel.Diagonal.Sigmas(np.array(
+                [self.cfg.origin_sigma_xy_m, self.cfg.origin_sigma_xy_m, self.cfg.origin_sigma_yaw_rad]))))
+        else:
+            d = self._kf_odom[-1].between(odom)
+            dist = float(np.hypot(d.x(), d.y()))
+            s_xy = max(self.cfg.odom_sigma_min_xy_m, self.cfg.odom_sigma_xy_per_m * dist)
+            s_yaw = max(self.cfg.odom_sigma_min_yaw_rad,
+                        self.cfg.odom_sigma_yaw_per_rad * abs(d.theta()) + self.cfg.odom_sigma_yaw_per_m * dist)
+            self._graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), d,
+                                                     gtsam.noiseModel.Diagonal.Sigmas(np.array([s_xy, s_xy, s_yaw]))))
+            est = self._kf_est[-1].compose(d)
+        self._values.insert(X(k), est)
+        self.kf_t.append(t)
+        self._kf_odom.append(odom)
+        self._kf_est.append(est)
+        return k
+
+    def _odom_at(self, t: float) -> gtsam.Pose2:
+        i = bisect.bisect_left(self._odom_t, t)
+        if i <= 0:
+            return self._odom_pose[0]
+        if i >= len(self._odom_t):
+            return self._odom_pose[-1]
+        t0, t1 = self._odom_t[i - 1], self._odom_t[i]
+        p0, p1 = self._odom_pose[i - 1], self._odom_pose[i]
+        s = (t - t0) / (t1 - t0)
+        return p0.compose(gtsam.Pose2.Expmap(s * gtsam.Pose2.Logmap(p0.between(p1))))
+
+    def _drain_pending(self) -> None:
+        if not self._odom_t:
+            return
+        t_last = self._odom_t[-1]
+        n = 0
+        while n < len(self._pending) and self._pending[n][0] <= t_last:
+            self._use_bearing(self._pending[n][2])
+            n += 1
+        if n:
+            del self._pending[:n]
+
+    def _classify(self, b: BearingLike) -> tuple[_ApState, bool] | None:
+        mac = str(b.txmac).lower()
+        if str(b.rx_id) == self.robot_id and mac in self._ap_by_mac:
+            return self._ap_by_mac[mac], True
+        ap = self._ap_by_rx.get(str(b.rx_id))
+        if ap is not None and (mac == self.robot_mac if self.robot_mac else mac not in self._ap_by_mac):
+            return ap, False
+        return None
+
+    def _use_bearing(self, b: BearingLike) -> None:
+        cls = self._classify(b)
+        if cls is None:
+            self.stats["dropped_unmatched"] += 1
+            return
+        ap, robot_side = cls
+        rssi = getattr(b, "rssi_dbm", None)
+        if rssi is not None and np.isfinite(rssi) and rssi < self.cfg.min_rssi_dbm:
+            self.stats["dropped_rssi"] += 1
+            return
+        kt = self.kf_t
+        i = bisect.bisect_left(kt, b.t)
+        k = i if i < len(kt) and (i == 0 or kt[i] - b.t < b.t - kt[i - 1]) else max(i - 1, 0)
+        delta = self._kf_odom[k].between(self._odom_at(b.t))
+        sig = float(b.sigma_aoa_rad) if np.isfinite(getattr(b, "sigma_aoa_rad", np.nan)) else np.deg2rad(10.0)
+        obs = [self._make_obs(robot_side, k, delta, float(b.aoa_rad), sig, ap)]
+        aod = getattr(b, "aod_rad", None)
+        if aod is not None and np.isfinite(aod):
+            s_aod = getattr(b, "sigma_aod_rad", None)
+            s_aod = float(s_aod) if s_aod is not None and np.isfinite(s_aod) else sig
+            obs.append(self._make_obs(not robot_side, k, delta, float(aod), s_aod, ap))
+        for o in obs:
+            self.stats["robot_side" if o.robot_side else "ap_side"] += 1
+            if ap.initialised:
+                self._add_bearing_factor(ap, o, gate=ap.n_factors >= self.cfg.gate_after_factors)
+            else:
+                ap.buffer.append(o)
+                ap.n_since_try += 1
+                self.stats["buffered"] += 1
+        if not ap.initialised and ap.n_since_try >= self.cfg.init_every:
+            ap.n_since_try = 0
+            self._try_init(ap)
+
+    def _make_obs(self, robot_side: bool, k: int, delta: gtsam.Pose2, angle_rad: float, sigma_rad: float,
+                  ap: _ApState) -> _Obs:
+        sigma = max(self.cfg.bearing_sigma_min_rad, sigma_rad) * self.cfg.bearing_sigma_scale
+        if robot_side:
+            return _Obs(True, k, delta, float(wrap_angle(angle_rad)), sigma, self.cfg.robot_array_linear)
+        return _Obs(False, k, delta, float(wrap_angle(angle_rad)), sigma, ap.spec.array_linear)
+
+    def _kf_pose(self, k: int) -> gtsam.Pose2:
+        return self._kf_est[k]
+
+    def _measurement(self, ap: _ApState, o: _Obs) -> tuple[float, float, float]:
+        """(measurement for the keyframe-anchored factor, innovation, prediction sigma), all radians.
+
+        The bearing was taken at x(t) = kf ∘ delta; the factor sits on the keyframe. The measured ray is moved to the
+        keyframe's antenna using the current range estimate (exact direction, error second-order in the range).
+        """
+        kf = self._kf_pose(o.kf)
+        mount = self.cfg.robot_mount
+        ant_t = kf.compose(o.delta).compose(mount.pose2())        # robot array pose at the bearing time (world)
+        ant_k = kf.compose(mount.pose2())                         # ... at the keyframe
+        apx = ap.xy
+        assert apx is not None
+        rng = max(float(np.hypot(apx[0] - ant_t.x(), apx[1] - ant_t.y())), 0.3)
+        pos_var = 0.5 * (np.trace(ap.cov[:2, :2]) + np.trace(self._rob_cov[:2, :2]))
+        if o.robot_side:
+            pred_t = float(wrap_angle(np.arctan2(apx[1] - ant_t.y(), apx[0] - ant_t.x()) - ant_t.theta()))
+            meas_t = self._pick_twin(o, pred_t)
+            hit = ant_t.transformFrom(rng * np.array([np.cos(meas_t), np.sin(meas_t)]))   # point on the ray (world)
+            loc = ant_k.transformTo(np.asarray(hit))
+            meas = float(np.arctan2(loc[1], loc[0]))
+            pred_var = pos_var / rng ** 2 + self._rob_cov[2, 2]
+        else:
+            pred_t = float(wrap_angle(np.arctan2(ant_t.y() - apx[1], ant_t.x() - apx[0]) - ap.yaw))
+            meas_t = self._pick_twin(o, pred_t)
+            ap_pose = gtsam.Pose2(apx[0], apx[1], ap.yaw)
+            hit = ap_pose.transformFrom(rng * np.array([np.cos(meas_t), np.sin(meas_t)]))
+            shift = np.asarray(ant_k.translation()) - np.asarray(ant_t.translation())
+            loc = ap_pose.transformTo(np.asarray(hit) + shift)
+            meas = float(np.arctan2(loc[1], loc[0]))
+            pred_var = pos_var / rng ** 2 + ap.cov[2, 2]
+        return meas, float(wrap_angle(meas_t - pred_t)), float(np.sqrt(pred_var))
+
+    @staticmethod
+    def _pick_twin(o: _Obs, pred_rad: float) -> float:
+        if not o.linear:
+            return o.local_rad
+        twin = float(wrap_angle(np.pi - o.local_rad))
+        return o.local_rad if abs(wrap_angle(o.local_rad - pred_rad)) <= abs(wrap_angle(twin - pred_rad)) else twin
+
+    def _add_bearing_factor(self, ap: _ApState, o: _Obs, gate: bool) -> bool:
+        meas, innov, pred_sigma = self._measurement(ap, o)
+        if gate and abs(innov) > self.cfg.gate_k * np.hypot(o.sigma_rad, pred_sigma):
+            self.stats["gated"] += 1
+            return False
+        robust = None if self.cfg.robust == "none" else self.cfg.robust
+        if o.robot_side:
+            f = bearing_factor(X(o.kf), A(ap.index), meas, o.sigma_rad, observer_mount=self.cfg.robot_mount,
+                               robust=robust, robust_k=self.cfg.robust_k)
+        else:
+            f = bearing_factor(A(ap.index), X(o.kf), meas, o.sigma_rad, target_lever_arm_m=self.cfg.robot_mount.lever_arm_m,
+                               robust=robust, robust_k=self.cfg.robust_k)
+        self._graph.add(f)
+        ap.n_factors += 1
+        self.stats["factors"] += 1
+        return True
+
+    def _try_init(self, ap: _ApState) -> None:
+        rob = [o for o in ap.buffer if o.robot_side]
+        aps = [o for o in ap.buffer if not o.robot_side]
+        if len(ap.buffer) < self.cfg.init_min_bearings and not (self.cfg.use_ap_priors and ap.spec.xy_m is not None):
+            return
+
+        self._refresh_estimates()
+        mount = self.cfg.robot_mount.pose2()
+
+        def pose_t(o: _Obs) -> gtsam.Pose2:          # robot array pose at the bearing time
+            return self._kf_pose(o.kf).compose(o.delta).compose(mount)
+
+        if self.cfg.use_ap_priors and ap.spec.xy_m is not None:
+            xy = np.asarray(ap.spec.xy_m, float)
+            sigma_xy = self.cfg.ap_prior_sigma_xy_m
+            yaw = ap.spec.yaw_rad
+            if yaw is None:
+                if len(aps) < 3:
+                    return
+                from .apinit import _best_yaw
+                pr = np.array([[pose_t(o).x(), pose_t(o).y()] for o in aps])
+                d = pr - xy[None, :]
+                yaw = _best_yaw(np.arctan2(d[:, 1], d[:, 0]), np.array([o.local_rad for o in aps]),
+                                np.array([o.sigma_rad for o in aps]), ap.spec.array_linear)
+        else:
+            rp = [pose_t(o) for o in rob]
+            res = init_ap_pose(
+                np.array([[p.x(), p.y()] for p in rp]).reshape(-1, 2),
+                np.array([p.theta() + o.local_rad for p, o in zip(rp, rob)]),
+                np.array([o.sigma_rad for o in rob]),
+                np.array([[pose_t(o).x(), pose_t(o).y()] for o in aps]).reshape(-1, 2),
+                np.array([o.local_rad for o in aps]), np.array([o.sigma_rad for o in aps]),
+                ap.spec.array_linear)
+            if (res is None or res.sigma_xy_m > self.cfg.init_max_sigma_m
+                    or res.parallax_rad < self.cfg.init_min_parallax_rad
+                    or res.n_inliers < self.cfg.init_min_inlier_frac * res.n_total):
+                return
+            xy, yaw, sigma_xy = res.xy_m, res.yaw_rad, res.sigma_xy_m
+        ap.xy = np.asarray(xy, float)
+        ap.yaw = float(yaw)
+        ap.cov = np.diag([sigma_xy ** 2, sigma_xy ** 2, np.deg2rad(10.0) ** 2])
+        self._values.insert(A(ap.index), gtsam.Pose2(ap.xy[0], ap.xy[1], ap.yaw))
+        if self.cfg.use_ap_priors and ap.spec.xy_m is not None:
+            s_yaw = self.cfg.ap_prior_sigma_yaw_rad if ap.spec.yaw_rad is not None else self.cfg.ap_weak_prior_sigma_yaw_rad
+            sig = np.array([self.cfg.ap_prior_sigma_xy_m, self.cfg.ap_prior_sigma_xy_m, s_yaw])
+        else:
+            sig = np.array([self.cfg.ap_weak_prior_sigma_xy_m, self.cfg.ap_weak_prior_sigma_xy_m,
+                            self.cfg.ap_weak_prior_sigma_yaw_rad])
+        self._graph.add(weak_pose_prior(A(ap.index), gtsam.Pose2(ap.xy[0], ap.xy[1], ap.yaw), sig[0], sig[2]))
+        ap.initialised = True
+        self.stats["ap_initialised"] += 1
+        for o in ap.buffer:
+            self._add_bearing_factor(ap, o, gate=True)
+        ap.buffer.clear()
+        self._needs_extra = True
+
+    def _update(self) -> None:
+        t0 = time.perf_counter()
+        self.isam.update(self._graph, self._values)
+        if getattr(self, "_needs_extra", False):
+            for _ in range(self.cfg.extra_updates_on_init):
+                self.isam.update()
+            self._needs_extra = False
+        self.update_times_s.append(time.perf_counter() - t0)
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._values = gtsam.Values()
+        k = len(self.kf_t) - 1
+        self._kf_est[k] = self.isam.calculateEstimatePose2(X(k))
+        for s in self.aps:
+            if s.initialised:
+                p = self.isam.calculateEstimatePose2(A(s.index))
+                s.xy, s.yaw = np.array([p.x(), p.y()]), float(p.theta())
+        if k % self.cfg.cov_refresh_keyframes == 0:
+            self._rob_cov = np.asarray(self.isam.marginalCovariance(X(k)))
+            for s in self.aps:
+                if s.initialised:
+                    s.cov = np.asarray(self.isam.marginalCovariance(A(s.index)))
+        self._estimate_stale = True
+
+    def _refresh_estimates(self) -> None:
+        if not getattr(self, "_estimate_stale", False) or not self.kf_t:
+            return
+        est = self.isam.calculateEstimate()
+        for k in range(len(self.kf_t)):
+            if est.exists(X(k)):
+                self._kf_est[k] = est.atPose2(X(k))
+        self._estimate_stale = False

@@ -1,0 +1,124 @@
+"""A synthetic P2SLAM run: office loop, drifting wheel odometry and two-way bearings from ground-truth geometry.
+
+Used by the tests and the benchmark while the simulator's ``slam`` scenario and the CSI->bearing pipeline are not
+wired end to end. **Bearings are not estimated from CSI here**: they are the true geometric AoA (robot-side and
+AP-side, :mod:`wiros.convention`) plus a heavy-tailed error like the real WiROS data (anchors.md §3.1: median |err|
+about 7°): a mixture of a Gaussian core (σ = 9.2°, 90 %) and uniform outliers over the circle (10 %). Linear AP
+arrays report the front twin (``fold_to_front``), as real ones do. Odometry drift comes from
+:func:`wiros.sim.motion.odometry` (noise on increments + a heading bias per metre).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wiros.bearing.types import Bearing
+from wiros.convention import fold_to_front, local_bearing, wrap_angle
+from wiros.sim.motion import OdometryNoise, Trajectory, odometry, waypoint_trajectory
+
+from .backend import ApSpec
+
+#: an office loop of 200 m (60 m x 40 m rectangle with rounded corners by the unicycle controller)
+LOOP_WAYPOINTS = np.array([[0.0, 0.0], [60.0, 0.0], [60.0, 40.0], [0.0, 40.0], [0.0, 0.0]])
+#: six APs near the corridors: (x, y, yaw_deg, array preset, channel)
+AP_LAYOUT = [
+    (15.0, 4.0, -90.0, "square_0019", 36),
+    (45.0, -5.0, 90.0, "rtac86u_ula", 44),
+    (64.0, 20.0, 180.0, "square_0019", 149),
+    (30.0, 36.0, -90.0, "rtac86u_ula", 157),
+    (-4.0, 28.0, 0.0, "square_0019", 161),
+    (30.0, 18.0, 30.0, "square_0019", 40),
+]
+ROBOT_ID = "robot"
+ROBOT_MAC = "02:00:00:00:00:99"
+
+
+@dataclass
+class SyntheticRun:
+    """Ground truth, odometry and bearings of one synthetic run."""
+
+    truth: Trajectory
+    odom: Trajectory
+    bearings: list[Bearing]
+    aps: list[ApSpec]                 # with the TRUE positions/yaws (for scoring; the back end ignores them by default)
+    robot_id: str = ROBOT_ID
+    robot_mac: str = ROBOT_MAC
+
+
+def bearing_error_rad(rng: np.random.Generator, n: int, core_sigma_rad: float = np.deg2rad(9.2),
+                      outlier_frac: float = 0.10) -> np.ndarray:
+    """Heavy-tailed bearing errors: Gaussian core plus uniform outliers on (−π, π]."""
+    err = core_sigma_rad * rng.standard_normal(n)
+    out = rng.uniform(size=n) < outlier_frac
+    err[out] = rng.uniform(-np.pi, np.pi, size=int(out.sum()))
+    return err
+
+
+def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_dt_s: float = 0.05,
+             ping_hz: float = 2.0, max_range_m: float = 30.0, core_sigma_deg: float = 9.2,
+             outlier_frac: float = 0.10, reported_sigma_deg: float = 9.0,
+             odom_noise: OdometryNoise | None = None) -> SyntheticRun:
+    """Simulate ``loops`` laps of the office loop; each AP is pinged at ``ping_hz`` when within ``max_range_m``."""
+    rng = np.random.default_rng(seed)
+    length = float(np.sum(np.linalg.norm(np.diff(LOOP_WAYPOINTS, axis=0), axis=1)))
+    duration = loops * length / speed_mps * 1.08
+    truth = waypoint_trajectory(LOOP_WAYPOINTS[1:] if loops > 1 else LOOP_WAYPOINTS, speed_mps, duration,
+                                dt_s=odom_dt_s, loop=loops > 1, start_yaw_rad=0.0)
+    odom = odometry(truth, odom_noise or OdometryNoise(), rng)
+    aps = [ApSpec(id=f"ap{j}", rx_id=f"ap{j}", mac=f"02:00:00:00:00:{j + 1:02x}", xy_m=np.array([x, y]),
+                  yaw_rad=float(np.deg2rad(yd)), array_linear=arr == "rtac86u_ula")
+           for j, (x, y, yd, arr, _) in enumerate(AP_LAYOUT)]
+    chans = [c for *_, c in AP_LAYOUT]
+    bearings: list[Bearing] = []
+    sig = float(np.deg2rad(reported_sigma_deg))
+    for j, ap in enumerate(aps):
+        t_ping = np.arange(truth.t[0] + rng.uniform(0, 1 / ping_hz), truth.t[-1], 1.0 / ping_hz)
+        p = truth.pose_at(t_ping)
+        rng_m = np.hypot(p[:, 0] - ap.xy_m[0], p[:, 1] - ap.xy_m[1])
+        keep = rng_m < max_range_m
+        t_ping, p, rng_m = t_ping[keep], p[keep], rng_m[keep]
+        n = len(t_ping)
+        rssi = -40.0 - 25.0 * np.log10(np.maximum(rng_m, 1.0)) + 3.0 * rng.standard_normal(n)
+        # robot-side: AoA at the robot toward the AP (robot array frame = body frame)
+        aoa_r = np.array([local_bearing(pi[:2], pi[2], ap.xy_m) for pi in p])
+        aoa_r = wrap_angle(aoa_r + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac))
+        # AP-side: AoA at the AP toward the robot, in the AP array frame
+        aoa_a = local_bearing(ap.xy_m, ap.yaw_rad, p[:, :2])
+        aoa_a = wrap_angle(aoa_a + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac))
+        if ap.array_linear:
+            aoa_a = fold_to_front(aoa_a)
+        for i in range(n):
+            bearings.append(Bearing(t=float(t_ping[i]), rx_id=ROBOT_ID, txmac=ap.mac, chan=chans[j], bw_mhz=80,
+                                    rssi_dbm=float(rssi[i]), aoa_rad=float(aoa_r[i]), sigma_aoa_rad=sig))
+            bearings.append(Bearing(t=float(t_ping[i]) + 0.002, rx_id=ap.rx_id, txmac=ROBOT_MAC, chan=chans[j],
+                                    bw_mhz=80, rssi_dbm=float(rssi[i]), aoa_rad=float(aoa_a[i]), sigma_aoa_rad=sig))
+    bearings.sort(key=lambda b: b.t)
+    return SyntheticRun(truth, odom, bearings, aps)
+
+
+def true_bearing_errors(run: SyntheticRun) -> np.ndarray:
+    """|measured − true| (rad) of every bearing of ``run`` (linear-array twins compared folded)."""
+    by_rx = {a.rx_id: a for a in run.aps}
+    by_mac = {a.mac: a for a in run.aps}
+    errs = []
+    for b in run.bearings:
+        p = run.truth.pose_at(b.t)
+        if b.rx_id == run.robot_id:
+            ap = by_mac[b.txmac]
+            true = local_bearing(p[:2], p[2], ap.xy_m)
+        else:
+            ap = by_rx[b.rx_id]
+            true = local_bearing(ap.xy_m, ap.yaw_rad, p[:2])
+            if ap.array_linear:
+                true = fold_to_front(true)
+        errs.append(abs(wrap_angle(b.aoa_rad - true)))
+    return np.asarray(errs)
+
+
+def ate_rmse_m(t: np.ndarray, xy: np.ndarray, truth: Trajectory) -> float:
+    """Absolute trajectory error (RMSE of position, m) against ``truth`` at times ``t``, with NO alignment: the
+    map frame is fixed by the first pose (the odometry origin), which is the true first pose in the simulator."""
+    gt = truth.pose_at(t)[:, :2]
+    return float(np.sqrt(np.mean(np.sum((np.asarray(xy) - gt) ** 2, axis=1))))
