@@ -1,0 +1,136 @@
+"""Frames -> bearings: RSSI gating, preprocessing, calibration lookup, per-transmitter windows, estimation.
+
+State is bounded: at most ``max_transmitters`` windows (least recently heard evicted), each a ring buffer of at most
+``window`` frames no older than ``window_s`` (the P2SLAM-style reflection-suppressing time averaging), dropped after
+``ttl_s`` of silence. Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, OrderedDict, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from wiros.arrays import ArrayGeometry
+from wiros.bearing.algorithms import estimate_aod, make_estimator
+from wiros.bearing.algorithms.base import Grid
+from wiros.bearing.calibration import CalibrationStore
+from wiros.bearing.errors import BearingError
+from wiros.bearing.preprocess import Prepared, preprocess
+from wiros.bearing.types import Bearing
+
+
+@dataclass
+class _TxState:
+    frames: deque
+    last_t: float
+
+
+class BearingPipeline:
+    """Consume :class:`~wiros.csi.frames.Frame` objects, emit :class:`Bearing` objects (or None when dropped).
+
+    ``calibrations``: a :class:`CalibrationStore` (or None: uncalibrated). ``require_calibration``: drop frames whose
+    key has no calibration (counted as ``no_calibration``) instead of estimating uncalibrated bearings.
+    ``tx_array``: geometry of MIMO transmitters, enables AoD for algorithms that do not estimate it themselves.
+    """
+
+    def __init__(self, array: ArrayGeometry, algorithm: str = "music", calibrations: CalibrationStore | None = None,
+                 rssi_threshold_dbm: float = -65.0, window: int = 10, window_s: float = 2.0,
+                 max_transmitters: int = 256, ttl_s: float = 30.0, tx_array: ArrayGeometry | None = None,
+                 grid: Grid | None = None, with_profile: bool = False, require_calibration: bool = False,
+                 **estimator_options) -> None:
+        self.array = array
+        self.algorithm = algorithm
+        if algorithm == "aod" and tx_array is not None:
+            estimator_options["tx_array"] = tx_array
+        self.estimator = make_estimator(algorithm, array, grid=grid, **estimator_options)
+        self.calibrations = calibrations
+        self.rssi_threshold_dbm = float(rssi_threshold_dbm)
+        self.window = max(1, int(window))
+        self.window_s = float(window_s)
+        self.max_transmitters = max(1, int(max_transmitters))
+        self.ttl_s = float(ttl_s)
+        self.tx_array = tx_array
+        self.with_profile = bool(with_profile)
+        self.require_calibration = bool(require_calibration)
+        self.drops: Counter = Counter()
+        self.n_in = 0
+        self.n_out = 0
+        self._state: OrderedDict[tuple[str, str], _TxState] = OrderedDict()
+
+    @property
+    def missing_calibrations(self) -> set:
+        return set() if self.calibrations is None else set(self.calibrations.missing)
+
+    def _drop(self, reason: str) -> None:
+        self.drops[reason] += 1
+
+    def _expire(self, now: float) -> None:
+        for key in [k for k, s in self._state.items() if now - s.last_t > self.ttl_s]:
+            del self._state[key]
+
+    def _window_for(self, key: tuple[str, str], p: Prepared) -> list[Prepared]:
+        state = self._state.pop(key, None)
+        if state is None:
+            state = _TxState(deque(maxlen=self.window), p.t)
+        if state.frames and p.t < state.frames[-1].t:
+            state.frames.clear()                                       # time went backwards (new recording)
+        state.frames.append(p)
+        state.last_t = p.t
+        while state.frames and p.t - state.frames[0].t > self.window_s:
+            state.frames.popleft()
+        self._state[key] = state
+        while len(self._state) > self.max_transmitters:
+            self._state.popitem(last=False)
+        return list(state.frames)
+
+    def process(self, frame) -> Bearing | None:
+        """One frame in; a Bearing out, or None (the reason is counted in ``drops``)."""
+        self.n_in += 1
+        t = float(getattr(frame, "t", 0.0))
+        self._expire(t)
+        rssi = getattr(frame, "rssi_dbm", None)
+        if rssi is None or not np.isfinite(rssi):
+            rssi = float("nan")
+        elif rssi < self.rssi_threshold_dbm:
+            self._drop("low_rssi")
+            return None
+        rx_id = str(getattr(frame, "rx_id", ""))
+        cal = None
+        if self.calibrations is not None:
+            cal = self.calibrations.resolve(rx_id, int(frame.chan), int(frame.bw_mhz))
+            if cal is None and self.require_calibration:
+                self._drop("no_calibration")
+                return None
+        try:
+            p = preprocess(frame, cal)
+            window = self._window_for((rx_id, str(frame.txmac if hasattr(frame, "txmac") else frame.tx_mac)), p)
+            est = self.estimator.estimate(window, with_profile=self.with_profile)
+            aod, sigma_aod = est.aod_rad, est.sigma_aod_rad
+            if aod is None and self.tx_array is not None and est.range_m is not None:
+                out = estimate_aod(window[-1:], est.aoa_rad, est.range_m, self.array.positions_m[p.rx_chains],
+                                   self.tx_array)
+                if out is not None:
+                    aod, sigma_aod = out[0], out[1]
+        except BearingError as exc:
+            self._drop(getattr(exc, "reason", "error"))
+            return None
+        if not (np.isfinite(est.aoa_rad) and np.isfinite(est.sigma_aoa_rad)):
+            self._drop("nonfinite_estimate")
+            return None
+        self.n_out += 1
+        return Bearing(t, rx_id, str(getattr(frame, "txmac", getattr(frame, "tx_mac", ""))).lower(), int(frame.chan),
+                       int(frame.bw_mhz), float(rssi), float(est.aoa_rad), aod, float(est.sigma_aoa_rad),
+                       sigma_aod, self.algorithm, p.calibrated, int(getattr(frame, "seq", 0)), est.profile)
+
+    def run(self, frames) -> list[Bearing]:
+        """Process an iterable of frames; returns the bearings produced."""
+        return [b for b in map(self.process, frames) if b is not None]
+
+    @property
+    def n_transmitters(self) -> int:
+        return len(self._state)
+
+
+__all__ = ["BearingPipeline"]
