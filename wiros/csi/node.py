@@ -87,6 +87,8 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "retry_base_delay_s": (0.5, "first retry delay, doubled per attempt, s"),
     "retry_max_delay_s": (10.0, "cap of the retry delay, s"),
     "status_period_s": (1.0, "period of the status topic, s"),
+    "reconfigure_after_s": (10.0, "re-apply the router configuration after this long without frames, s (0 = off;"
+                                  " recovers from a router reboot)"),
     "service_timeout_s": (60.0, "how long configure_csi waits for the router, s"),
 }
 RUNTIME_PARAMETERS = ("channel", "bw", "mac_filter")
@@ -157,6 +159,8 @@ def validate_config(values: dict, env: dict | None = None, node_name: str = NODE
     for name in ("frame_timeout_s", "ssh_connect_timeout_s", "ssh_command_timeout_s", "status_period_s",
                  "service_timeout_s", "retry_max_delay_s"):
         check(math.isfinite(v[name]) and v[name] > 0, f"{name} must be > 0")
+    check(math.isfinite(v["reconfigure_after_s"]) and v["reconfigure_after_s"] >= 0,
+          "reconfigure_after_s must be >= 0")
     check(v["retry_base_delay_s"] >= 0, "retry_base_delay_s must be >= 0")
     check(1 <= v["retry_attempts"] <= 100, "retry_attempts must be in 1..100")
     try:
@@ -236,6 +240,8 @@ class CsiNode(Node):
         self._capture_lock = threading.Lock()
         self._router_state, self._router_message = ("starting", "") if c.configure_router else ("ok", "receive only")
         self._stop = threading.Event()
+        self._last_apply_t = time.monotonic()
+        self._apply_pending: Future | None = None
 
         source = UdpSource(c.udp_bind_address, c.udp_port, [c.router_ip], rcvbuf_bytes=c.udp_rcvbuf_bytes,
                            frame_timeout_s=c.frame_timeout_s, rx_id=c.rx_id, expected_chains=c.expected_chains)
@@ -343,8 +349,23 @@ class CsiNode(Node):
 
     def _submit_apply(self, cap: _Capture, reason: str, measure: bool = True) -> Future:
         assert self.worker is not None
-        return self.worker.submit(f"configure ({reason})", lambda client: self._apply_now(client, cap, reason,
-                                                                                           measure=measure))
+        self._last_apply_t = time.monotonic()
+        fut = self.worker.submit(f"configure ({reason})", lambda client: self._apply_now(client, cap, reason,
+                                                                                          measure=measure))
+        self._apply_pending = fut
+        return fut
+
+    def _watchdog(self, last_frame_t: float | None) -> None:
+        """No frames for reconfigure_after_s (e.g. the router rebooted and lost its CSI setup): re-apply it."""
+        limit = self.cfg.reconfigure_after_s
+        if self.worker is None or limit <= 0 or (self._apply_pending and not self._apply_pending.done()):
+            return
+        silent_for = time.time() - last_frame_t if last_frame_t is not None else math.inf
+        if silent_for >= limit and time.monotonic() - self._last_apply_t >= limit:
+            with self._capture_lock:
+                cap = self._capture
+            self.get_logger().warning(f"no CSI for {min(silent_for, 1e6):.0f} s: re-applying the router configuration")
+            self._submit_apply(cap, reason="watchdog", measure=False)
 
     def _submit_scan(self) -> None:
         if self.worker is not None and not self._stop.is_set():
@@ -439,6 +460,7 @@ class CsiNode(Node):
                                "configure_router is false: cannot change channel/bandwidth (filter updated)")
             return response
         fut = self._submit_apply(cap, reason="service")
+        self.get_logger().info(f"configure_csi: {cap.channel}/{cap.bw} MHz, filter {cap.mac_filter or '*'}")
         try:
             response.result = fut.result(timeout=self.cfg.service_timeout_s)
             response.success = True
@@ -472,6 +494,7 @@ class CsiNode(Node):
         if rec is not None:
             self._publish_switch(rec)
         s = self.receiver.stats()
+        self._watchdog(s.last_frame_t)
         m = CsiStatus()
         m.header.stamp = _stamp(time.time())
         m.header.frame_id = self.cfg.rx_id

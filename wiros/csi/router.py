@@ -18,6 +18,7 @@ import base64
 import queue
 import logging
 import random
+import re
 import shlex
 import struct
 import threading
@@ -43,6 +44,8 @@ IFCONFIG = "/sbin/ifconfig"
 CSI_DELAY_US = 0x50
 MAX_OUTPUT_BYTES = 1 << 20
 T = TypeVar("T")
+_HOST = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?$")
+_USER = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,31}$")
 
 
 # --- errors --------------------------------------------------------------------------------------------------------
@@ -209,11 +212,10 @@ class RouterClient:
     def __init__(self, host: str, user: str, *, key_file: str | None = None, password: str | None = None,
                  known_hosts: str | None = None, port: int = 22, trust_new_host_key: bool = False,
                  connect_timeout_s: float = 5.0, command_timeout_s: float = 30.0) -> None:
-        if not isinstance(host, str) or not host or any(c.isspace() for c in host) or host.startswith("-"):
-            raise ParameterError(f"invalid router host {host!r}")
-        if not isinstance(user, str) or not user or any(c.isspace() or c in "@:;" for c in user) \
-                or user.startswith("-"):
-            raise ParameterError(f"invalid SSH user {user!r}")
+        if not isinstance(host, str) or not _HOST.match(host):
+            raise ParameterError(f"invalid router host {host!r}: expected an IPv4 address or a host name")
+        if not isinstance(user, str) or not _USER.match(user):
+            raise ParameterError(f"invalid SSH user {user!r}: letters, digits, '.', '_' and '-' only")
         _check_int("ssh port", port, 1, 65535)
         if key_file is None and password is None:
             raise ParameterError("router SSH needs a key_file or a password")
