@@ -19,7 +19,7 @@ from wiros.bearing.preprocess import Prepared
 from wiros.bearing.types import Profile
 from wiros.convention import SPEED_OF_LIGHT_M_S, fold_to_front, wrap_angle
 
-SIGMA_FLOOR_RAD = np.deg2rad(1.0)
+SIGMA_FLOOR_RAD = np.deg2rad(0.1)  # residual model error; tuned on the simulator (see bench)
 
 
 @dataclass

@@ -1,0 +1,47 @@
+"""``wiros bearings CAPTURE --array ARRAY.yaml [--calibration CAL ...] [--algo NAME] --out BEARINGS.csv``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bearings", help="estimate bearings from a capture (.pcap/.mcap/.db3/.bag) to a CSV")
+    p.add_argument("capture")
+    p.add_argument("--array", required=True, help="array YAML or preset name (the receiver's array frame)")
+    p.add_argument("--calibration", action="append", default=[], help="calibration file or directory (repeatable)")
+    p.add_argument("--algo", default="music", help="estimator (fft, aoa_only, full_svd, rx_svd, music, spotfi, aod)")
+    p.add_argument("--rssi-threshold", type=float, default=-65.0, help="drop frames below this RSSI (dBm)")
+    p.add_argument("--window", type=int, default=1, help="frames per transmitter window (static receivers: 10+)")
+    p.add_argument("--tx-array", default=None, help="transmitter array (enables AoD for MIMO transmitters)")
+    p.add_argument("--mac", action="append", default=[], help="only these transmitter MACs")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from tqdm import tqdm
+
+    from wiros.arrays import load_array
+    from wiros.bearing import BearingPipeline, CalibrationStore, write_bearings_csv
+    from wiros.csi.capture import iter_frames
+
+    array = load_array(args.array)
+    store = CalibrationStore.from_paths(args.calibration) if args.calibration else None
+    pipe = BearingPipeline(array, args.algo, store, rssi_threshold_dbm=args.rssi_threshold, window=args.window,
+                           tx_array=load_array(args.tx_array) if args.tx_array else None)
+    macs = {m.lower() for m in args.mac}
+    bearings = []
+    for frame in tqdm(iter_frames(args.capture), desc="bearings", unit="frame", disable=None):
+        if macs and frame.txmac.lower() not in macs:
+            continue
+        b = pipe.process(frame)
+        if b is not None:
+            bearings.append(b)
+    n = write_bearings_csv(args.out, bearings)
+    print(f"{n} bearings from {pipe.n_in} frames -> {args.out}; drops: {dict(pipe.drops) or 'none'}")
+    if pipe.missing_calibrations:
+        print(f"warning: no calibration for {sorted(pipe.missing_calibrations)} (uncalibrated)", file=sys.stderr)
+    return 0
