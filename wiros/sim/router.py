@@ -800,7 +800,7 @@ class Emitter:
             except Exception as exc:  # a simulator failure must not kill the router silently
                 print(f"virtual_router {self.router.router_id}: simulator error: {exc!r}", file=sys.stderr)
                 payloads = []
-            for p in payloads:
+            for _, p in payloads:
                 try:
                     self.sock.sendto(p, self.dest)
                     self.sent += 1
