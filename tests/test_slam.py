@@ -1,0 +1,167 @@
+"""Tests of the SLAM app (wiros_slam): back end, AP initialisation, IO and the ``wiros slam`` CLI.
+
+The headline test uses :mod:`wiros_slam.synthetic`: an office loop of 200 m with 6 APs (4 square arrays, 2 linear
+RT-AC86U arrays with the mirror ambiguity), drifting wheel odometry from :func:`wiros.sim.motion.odometry`, and
+bearings generated from the ground-truth geometry plus a heavy-tailed error (Gaussian core σ = 9.2° + 10 % uniform
+outliers; median |error| about 7° as in the real WiROS data). The bearings do NOT come from the CSI pipeline.
+ATE is the RMSE of keyframe positions against ground truth with NO alignment: the map frame is fixed at the first
+odometry pose, which the simulator starts at the true first pose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+import pytest
+import yaml
+
+from wiros.bearing.io import write_bearings_csv
+from wiros.bearing.types import Bearing
+from wiros.errors import InputFileError, ParameterError
+from wiros_slam import ApSpec, SlamBackend, SlamConfig, read_aps_yaml, read_odom_csv
+from wiros_slam.apinit import init_ap_pose
+from wiros_slam.synthetic import ate_rmse_m, make_run, true_bearing_errors
+
+
+def _drive(run, cfg=None, priors=False):
+    aps = [ApSpec(a.id, a.rx_id, a.mac, xy_m=a.xy_m if priors else None, yaw_rad=a.yaw_rad if priors else None,
+                  array_linear=a.array_linear) for a in run.aps]
+    be = SlamBackend(aps, run.robot_id, run.robot_mac, cfg or SlamConfig())
+    bi = 0
+    for t, p in zip(run.odom.t, run.odom.poses):
+        while bi < len(run.bearings) and run.bearings[bi].t <= t:
+            be.add_bearing(run.bearings[bi])
+            bi += 1
+        be.add_odometry(float(t), *map(float, p))
+    be.flush()
+    return be
+
+
+def _score(run, be):
+    kt, kp = be.keyframes()
+    ate = ate_rmse_m(kt, kp[:, :2], run.truth)
+    ate_odom = ate_rmse_m(run.odom.t, run.odom.poses[:, :2], run.truth)
+    est = be.ap_estimates()
+    ap_err = [float(np.linalg.norm(est[a.id][0] - a.xy_m)) if a.id in est else math.inf for a in run.aps]
+    return ate, ate_odom, ap_err
+
+
+@pytest.mark.slow
+def test_p2slam_claim_on_office_loop():
+    """ATE >= 6x better than odometry and AP positions within 0.5 m (median), bearing noise as large as real data."""
+    ratios, ap_errs = [], []
+    for seed in range(4):
+        run = make_run(seed)
+        err = true_bearing_errors(run)
+        assert 6.0 < np.rad2deg(np.median(err)) < 8.0           # as large as the real WiROS data (7.4° pooled)
+        assert np.mean(err > np.deg2rad(30.0)) > 0.07            # heavy tail
+        assert run.truth.length_m > 190.0
+        be = _drive(run)
+        ate, ate_odom, ap_err = _score(run, be)
+        assert ate_odom > 3.0                                    # the odometry really drifts
+        assert be.stats["gated"] > 0 and be.stats["ap_initialised"] == 6
+        ratios.append(ate_odom / ate)
+        ap_errs += ap_err
+        print(f"seed {seed}: ATE {ate:.2f} m, odometry {ate_odom:.2f} m, ratio {ate_odom / ate:.1f}, "
+              f"AP errors {np.round(ap_err, 2)}")
+    assert min(ratios) > 4.0
+    assert np.median(ratios) >= 6.0
+    assert np.median(ap_errs) < 0.5
+
+
+def test_known_aps_give_near_truth():
+    run = make_run(0)
+    ate, ate_odom, ap_err = _score(run, _drive(run, SlamConfig(use_ap_priors=True), priors=True))
+    assert ate < 0.3 and ate_odom / ate > 20 and max(ap_err) < 0.5
+
+
+def test_gauge_is_first_odometry_pose_and_first_sight_is_well_posed():
+    """One bearing pair to a new AP must not make iSAM2 throw; the AP waits for parallax; x0 = odometry origin."""
+    ap = ApSpec("ap0", "ap0", "02:00:00:00:00:01")
+    be = SlamBackend([ap], "robot", "02:00:00:00:00:99")
+    be.add_odometry(0.0, 1.0, 2.0, 0.3)
+    be.add_bearing(Bearing(0.0, "robot", ap.mac, 36, 80, -50.0, 0.5, sigma_aoa_rad=0.1))
+    be.add_bearing(Bearing(0.0, "ap0", "02:00:00:00:00:99", 36, 80, -50.0, -0.5, sigma_aoa_rad=0.1))
+    be.add_odometry(1.0, 2.0, 2.0, 0.3)
+    be.flush()
+    t, poses = be.keyframes()
+    np.testing.assert_allclose(poses[0], [1.0, 2.0, 0.3], atol=1e-6)
+    assert be.ap_estimates() == {} and be.stats["buffered"] == 2
+
+
+def test_bad_and_unmatched_bearings_are_counted_not_fatal():
+    ap = ApSpec("ap0", "ap0", "02:00:00:00:00:01")
+    be = SlamBackend([ap], "robot", "02:00:00:00:00:99", SlamConfig(min_rssi_dbm=-80.0))
+    be.add_odometry(0.0, 0.0, 0.0, 0.0)
+    be.add_bearing(Bearing(0.0, "someone", "aa:bb:cc:dd:ee:ff", 36, 80, -50.0, 0.1))
+    be.add_bearing(Bearing(0.0, "robot", ap.mac, 36, 80, -90.0, 0.1))
+    be.add_bearing(Bearing(0.0, "robot", ap.mac, 36, 80, -50.0, float("nan")))
+    be.add_odometry(float("nan"), 0.0, 0.0, 0.0)
+    assert be.stats["dropped_unmatched"] == 1 and be.stats["dropped_rssi"] == 1
+    assert be.stats["dropped_bad_value"] == 2
+    with pytest.raises(ParameterError):
+        SlamConfig(robust="l3")
+
+
+def test_ap_init_with_outliers_and_linear_twins():
+    rng = np.random.default_rng(3)
+    ap_xy, ap_yaw = np.array([5.0, 8.0]), 0.7
+    pts = np.column_stack([np.linspace(-5, 15, 60), rng.normal(0, 0.5, 60)])
+    d = ap_xy[None] - pts
+    rdir = np.arctan2(d[:, 1], d[:, 0]) + rng.normal(0, 0.1, 60)
+    rdir[::10] = rng.uniform(-np.pi, np.pi, 6)
+    loc = np.arctan2(-d[:, 1], -d[:, 0]) - ap_yaw + rng.normal(0, 0.1, 60)
+    from wiros.convention import fold_to_front, wrap_angle
+    loc = fold_to_front(wrap_angle(loc))
+    res = init_ap_pose(pts, rdir, np.full(60, 0.1), pts, loc, np.full(60, 0.1), ap_array_linear=True)
+    assert res is not None
+    assert np.linalg.norm(res.xy_m - ap_xy) < 0.6
+    assert abs(wrap_angle(res.yaw_rad - ap_yaw)) < np.deg2rad(6)
+    assert res.n_inliers >= 48 and res.parallax_rad > np.deg2rad(60)
+
+
+def test_io_round_trip_and_errors(tmp_path):
+    (tmp_path / "odom.csv").write_text("t,x,y,yaw\n1,0,0,0\n0,1,1,0.5\n")
+    odom = read_odom_csv(tmp_path / "odom.csv")
+    assert odom.shape == (2, 4) and odom[0, 0] == 0.0
+    (tmp_path / "bad.csv").write_text("t,x,y\n0,1,2\n")
+    with pytest.raises(InputFileError):
+        read_odom_csv(tmp_path / "bad.csv")
+    (tmp_path / "aps.yaml").write_text(yaml.safe_dump({"aps": [
+        {"id": "a", "rx_id": "ra", "mac": "02:00:00:00:00:0A", "position": [1, 2], "yaw_deg": 90, "array": "rtac86u_ula"},
+        {"id": "b", "mac": "02:00:00:00:00:0b", "array": "square_0019"}]}))
+    aps = read_aps_yaml(tmp_path / "aps.yaml")
+    assert aps[0].mac == "02:00:00:00:00:0a" and aps[0].array_linear and not aps[1].array_linear
+    assert aps[0].yaw_rad == pytest.approx(math.pi / 2) and aps[1].xy_m is None and aps[1].rx_id == "b"
+    (tmp_path / "bad.yaml").write_text("aps: 3\n")
+    with pytest.raises(InputFileError):
+        read_aps_yaml(tmp_path / "bad.yaml")
+
+
+@pytest.mark.slow
+def test_cli_end_to_end(tmp_path):
+    from wiros.cli import main
+    from wiros.sim.motion import write_pose_csv
+
+    run = make_run(1)
+    write_pose_csv(tmp_path / "odom.csv", run.odom.t, run.odom.poses)
+    write_bearings_csv(tmp_path / "bearings.csv", run.bearings)
+    (tmp_path / "aps.yaml").write_text(yaml.safe_dump({"aps": [
+        {"id": a.id, "rx_id": a.rx_id, "mac": a.mac, "array": "rtac86u_ula" if a.array_linear else "square_0019"}
+        for a in run.aps]}))
+    rc = main(["slam", "--odom", str(tmp_path / "odom.csv"), "--bearings", str(tmp_path / "bearings.csv"),
+               "--aps", str(tmp_path / "aps.yaml"), "--robot-id", run.robot_id, "--robot-mac", run.robot_mac,
+               "--out", str(tmp_path / "traj.csv"), "--aps-out", str(tmp_path / "aps_est.yaml"), "--no-progress"])
+    assert rc == 0
+    traj = np.loadtxt(tmp_path / "traj.csv", delimiter=",", skiprows=1)
+    ate = ate_rmse_m(traj[:, 0], traj[:, 1:3], run.truth)
+    assert ate * 4 < ate_rmse_m(run.odom.t, run.odom.poses[:, :2], run.truth)
+    est = yaml.safe_load((tmp_path / "aps_est.yaml").read_text())["aps"]
+    truth = {a.id: a.xy_m for a in run.aps}
+    errs = [np.linalg.norm(np.array(e["position"]) - truth[e["id"]]) for e in est]
+    assert np.median(errs) < 0.75 and all("sigma_xy_m" in e for e in est)
+    rc = main(["slam", "--odom", str(tmp_path / "missing.csv"), "--bearings", str(tmp_path / "bearings.csv"),
+               "--aps", str(tmp_path / "aps.yaml"), "--robot-id", "robot", "--out", str(tmp_path / "x.csv")])
+    assert rc == 2
