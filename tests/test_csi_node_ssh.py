@@ -23,9 +23,19 @@ from sshd_fixture import AP36_MAC, AP157_MAC, udp_receiver, virtual_router_facto
 from rf_msgs.msg import ChannelSwitch, CsiStatus, Wifi  # noqa: E402
 from rf_msgs.srv import ConfigureCSI  # noqa: E402
 
+from wiros.sim.router import CommandError  # noqa: E402
 from wiros.sim.shell import ControlClient  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.ssh, pytest.mark.slow, pytest.mark.timeout(240)]
+
+
+def router_collecting(router) -> bool:
+    """Whether the virtual router's 5 GHz radio collects CSI (False also when nexmon was never even loaded)."""
+    with ControlClient(router.control) as ctl:
+        try:
+            return bool(ctl.get_csi_collect(iface="eth6"))
+        except CommandError:
+            return False
 
 
 def free_udp_port() -> int:
@@ -85,8 +95,7 @@ def test_configure_receive_publish_and_change_channel(virtual_router_factory, ro
         m = msgs[-1]
         assert m.rx_id == "127.0.0.2" and m.bw == 80 and m.n_sub == 256 and len(m.csi_real) == 256 * 16
         assert ":".join(f"{b:02x}" for b in m.txmac) == AP36_MAC
-        with ControlClient(router.control) as ctl:
-            assert ctl.get_csi_collect(iface="eth6") is True
+        assert router_collecting(router)
         assert spin_until(node, lambda: any(s.state == "streaming" and s.frames_published > 0
                                             for s in t.status), 10)
 
@@ -124,8 +133,7 @@ def test_wrong_host_key_is_refused(virtual_router_factory, ros_processes, tmp_pa
         t = Topics(node, "/rk")
         assert spin_until(node, lambda: any(s.state == "error" and "CHANGED" in s.message for s in t.status), 40), \
             [s.message for s in t.status[-3:]]
-        with ControlClient(router.control) as ctl:
-            assert ctl.get_csi_collect(iface="eth6") is False  # nothing was configured
+        assert not router_collecting(router)               # nothing was configured
         assert t.csi == []
         assert proc.poll() is None                           # still up: it keeps reporting the error
     out, err = stop_process(proc)
@@ -196,8 +204,7 @@ def test_injection_in_string_parameters_rejected(virtual_router_factory, ros_pro
             rc = proc.wait(timeout=30)
             err = proc.stderr.read()
             assert rc == 2 and "invalid configuration" in err, (param, payload, rc, err[-1000:])
-    with ControlClient(router.control) as ctl:
-        assert ctl.get_csi_collect(iface="eth6") is False    # the router was never configured
+    assert not router_collecting(router)                   # the router was never configured
     assert not marker.exists()
 
 
