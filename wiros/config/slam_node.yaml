@@ -1,0 +1,50 @@
+# SLAM back end (apps/slam, package wiros_slam): `wiros slam` and the `slam_node` ROS 2 node.
+# Section `slam` maps 1:1 onto wiros_slam.SlamConfig (keys ending in _deg are converted to the _rad field);
+# section `node` holds ROS-only parameters. Every key can be overridden by a ROS parameter of the same dotted name
+# (e.g. `-p slam.kf_dist_m:=0.3 -p node.aps_file:=aps.yaml`).
+slam:
+  kf_dist_m: 0.5                 # new keyframe after this distance ...
+  kf_angle_deg: 20.0             # ... or this rotation ...
+  kf_dt_s: 2.0                   # ... or this time
+  odom_sigma_xy_per_m: 0.05      # odometry noise: xy sigma = this x distance of the increment
+  odom_sigma_yaw_per_rad: 0.05   # yaw sigma = this x |turn| ...
+  odom_sigma_yaw_per_m: 0.02     # ... + this x distance (heading drift of wheel odometry)
+  odom_sigma_min_xy_m: 0.005
+  odom_sigma_min_yaw_rad: 0.002
+  origin_sigma_xy_m: 0.001       # gauge: prior on the first keyframe at the first odometry pose (map = odom at start)
+  origin_sigma_yaw_rad: 0.001
+  robust: cauchy                 # cauchy | huber | none, on every bearing factor
+  robust_k: 2.0                  # kernel constant, in sigmas
+  bearing_sigma_min_deg: 2.0     # floor on a bearing's reported sigma
+  bearing_sigma_scale: 1.0       # multiply reported sigmas (calibrate an over-confident estimator)
+  min_rssi_dbm: -95.0            # bearings weaker than this are dropped (counted)
+  gate_k: 3.0                    # innovation gate in combined sigmas (measurement + prediction), once an AP is settled
+  gate_after_factors: 40         # ... i.e. once it has this many bearing factors
+  init_min_bearings: 30          # an AP is initialised from buffered bearings (RANSAC + Gauss-Newton) once it has
+  init_min_parallax_deg: 30.0    # this many bearings, this much ray parallax,
+  init_max_sigma_m: 0.75         # a position sigma below this
+  init_min_inlier_frac: 0.7      # and this inlier fraction
+  init_every: 10                 # retry the initialisation every this many new bearings
+  ap_weak_prior_sigma_xy_m: 20.0 # weak prior added with each new AP (keeps iSAM2 well posed)
+  ap_weak_prior_sigma_yaw_rad: 3.14159
+  use_ap_priors: false           # true: use APS YAML position/yaw_deg as priors with the sigmas below
+  ap_prior_sigma_xy_m: 0.5
+  ap_prior_sigma_yaw_deg: 10.0
+  robot_mount: {yaw_offset_deg: 0.0, lever_arm_m: [0.0, 0.0]}   # robot array on base_link
+  robot_array_linear: false      # the robot's array is a y-axis linear array (mirror twins resolved by prediction)
+  relinearize_threshold: 0.01    # ISAM2Params (the defaults leave residual error: anchors.md §4)
+  relinearize_skip: 1
+  extra_updates_on_init: 3       # extra iSAM2 iterations after an AP enters the graph
+  cov_refresh_keyframes: 10      # marginal covariances for gating are refreshed every this many keyframes
+node:
+  aps_file: ""                   # APS YAML (required): aps: [{id, rx_id, mac, position?, yaw_deg?, array?}]
+  robot_id: robot                # rx_id of the robot's receiver: its bearings are robot-side
+  robot_mac: ""                  # MAC the robot transmits from (AP-side bearings); empty = any non-AP transmitter
+  odom_topic: /odom              # nav_msgs/Odometry in
+  bearing_topics: [/bearing_estimate]   # rf_msgs/BearingEstimate in (robot-side and AP-side)
+  pose_topic: ~/pose             # geometry_msgs/PoseWithCovarianceStamped out, frame map, at every odometry message
+  path_topic: ~/path             # nav_msgs/Path of the optimised keyframes, at every keyframe
+  markers_topic: ~/ap_markers    # visualization_msgs/MarkerArray: AP positions (spheres), yaws (arrows), labels
+  map_to_odom_topic: ~/map_to_odom   # geometry_msgs/TransformStamped map -> odom (no tf2 on PyPI)
+  map_frame: map
+  odom_frame: odom
