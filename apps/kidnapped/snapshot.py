@@ -1,0 +1,219 @@
+"""Snapshot (kidnapped-robot) fixes: a global robot position from AP-side bearings, with no prior and no guess.
+
+Per epoch (each new bearing time) the bearings of the last ``window_s`` seconds are gathered per AP (``per_ap =
+"latest"``: sample-and-hold of the newest one; ``"all"``: every estimate in the window, newest first, at most
+``max_per_ap``). The fix minimises the robust (Cauchy/Huber) cost of angular residuals
+``wrap(atan2(p − ap) − (yaw_ap + aoa))/σ`` over ``p`` in the region around the APs:
+
+1. multi-start: the weighted least-squares line intersection, every pairwise ray intersection of the newest bearings,
+   and the centre of the region;
+2. iteratively-reweighted Gauss-Newton (Levenberg damping) from each start, all epochs and starts at once (NumPy);
+3. the start with the lowest robust cost wins; its Gauss-Newton covariance gives ``sigma_xy``.
+
+This is the same model as :func:`wiros.factors.ap_bearing_factor` on a Point2 robot with known AP poses, evaluated in
+NumPy because a recording has ~10^5 epochs: one small GTSAM graph per epoch costs ~1 ms of Python each.
+Linear arrays: ``sigma`` grows toward endfire (``σ / max(cos θ, cos_floor)``, the ULA's beam widening) and, with
+``mirror="mixture"``, each residual takes the nearer of ``θ`` and ``π − θ`` (the factor layer's max-mixture).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kidnapped.aps import AccessPoint
+from kidnapped.config import LocalizerConfig
+
+
+@dataclass
+class BearingArrays:
+    """AP-side bearings as flat arrays, sorted by time: ``ap_index`` into the AP list, ``aoa_rad``, ``sigma_rad``."""
+
+    t: np.ndarray
+    ap_index: np.ndarray
+    aoa_rad: np.ndarray
+    sigma_rad: np.ndarray
+
+
+@dataclass
+class SnapshotResult:
+    """Batched fixes: one row per epoch time ``t``; ``n_aps`` APs used; ``cost`` = robust cost per bearing."""
+
+    t: np.ndarray
+    xy: np.ndarray
+    sigma_xy: np.ndarray
+    n_aps: np.ndarray
+    cost: np.ndarray
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def region_of(aps: list[AccessPoint], margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+    xy = np.array([a.xy_m for a in aps], dtype=float)
+    return xy.min(axis=0) - margin_m, xy.max(axis=0) + margin_m
+
+
+def gather_windows(b: BearingArrays, n_aps: int, epochs: np.ndarray, cfg: LocalizerConfig):
+    """Padded per-epoch windows: ``ap (N, K)``, ``aoa (N, K)``, ``sigma (N, K)``, ``valid (N, K)``,
+    ``newest (N, A)`` (index of each AP's newest bearing in the flat arrays, −1 if none)."""
+    per = 1 if cfg.per_ap == "latest" else cfg.max_per_ap
+    cols_ap, cols_idx = [], []
+    newest = np.full((len(epochs), n_aps), -1, dtype=np.int64)
+    for a in range(n_aps):
+        idx = np.flatnonzero(b.ap_index == a)
+        ta = b.t[idx]
+        hi = np.searchsorted(ta, epochs, side="right")                   # exclusive end
+        lo = np.searchsorted(ta, epochs - cfg.window_s, side="left")
+        for j in range(per):
+            k = hi - 1 - j
+            ok = k >= lo
+            cols_idx.append(np.where(ok, idx[np.clip(k, 0, max(len(idx) - 1, 0))] if len(idx) else -1, -1))
+            cols_ap.append(np.full(len(epochs), a))
+        newest[:, a] = cols_idx[-per]
+    flat = np.stack(cols_idx, axis=1)
+    valid = flat >= 0
+    safe = np.where(valid, flat, 0)
+    age = np.where(valid, epochs[:, None] - b.t[safe], 0.0)
+    return np.stack(cols_ap, axis=1), b.aoa_rad[safe], b.sigma_rad[safe], valid, newest, age
+
+
+def _effective_sigma(aoa: np.ndarray, sigma: np.ndarray, linear: np.ndarray, cfg: LocalizerConfig) -> np.ndarray:
+    s = np.maximum(sigma, np.deg2rad(cfg.sigma_floor_deg))
+    if cfg.endfire_inflation:
+        s = np.where(linear, s / np.maximum(np.cos(aoa), np.cos(np.deg2rad(cfg.endfire_limit_deg))), s)
+    return s
+
+
+def _rho_w(z: np.ndarray, cfg: LocalizerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Robust cost rho(z) and IRLS weight w(z) of whitened residuals z."""
+    k = cfg.robust_k
+    if cfg.robust == "cauchy":
+        return 0.5 * k * k * np.log1p((z / k) ** 2), 1.0 / (1.0 + (z / k) ** 2)
+    if cfg.robust == "huber":
+        a = np.abs(z)
+        return np.where(a <= k, 0.5 * z * z, k * a - 0.5 * k * k), np.where(a <= k, 1.0, k / np.maximum(a, 1e-12))
+    return 0.5 * z * z, np.ones_like(z)
+
+
+def _residuals(p, ap_xy, beta, mirror):
+    d = p[..., None, :] - ap_xy                                          # (N, S, K, 2)
+    r2 = np.maximum(np.einsum("...i,...i->...", d, d), 1e-6)
+    ang = np.arctan2(d[..., 1], d[..., 0])
+    res = _wrap(ang - beta)
+    if mirror is not None:
+        twin = _wrap(ang - mirror)
+        res = np.where(np.abs(twin) < np.abs(res), twin, res)
+    return res, d, r2
+
+
+def solve_batch(ap_xy, beta, sigma, valid, starts, lo, hi, cfg: LocalizerConfig, mirror_beta=None, age=None):
+    """Robust IRLS from each start. ``ap_xy (N, K, 2)``, ``beta``/``sigma``/``valid``/``age`` ``(N, K)`` (world
+    bearings; age in s), ``starts (N, S, 2)``. Returns ``xy (N, 2)``, ``cov (N, 2, 2)``, ``cost (N,)``.
+
+    A held bearing of age ``a`` seen from range ``r`` gets ``σ² + (v a / r)²``: the robot may have moved ``v a``
+    (``cfg.speed_prior_m_s``) since it was measured. ``r`` comes from the current iterate."""
+    p = np.clip(starts.copy(), lo, hi)
+    A_ = ap_xy[:, None]
+    B = beta[:, None]
+    M = None if mirror_beta is None else mirror_beta[:, None]
+    motion2 = ((cfg.speed_prior_m_s * (0.0 if age is None else age)) ** 2 * valid)[:, None]
+    var0 = (sigma**2)[:, None]
+    W0 = (valid / sigma**2)[:, None] * np.ones(p.shape[:2] + (1,))
+    lam = np.full(p.shape[:2], 1e-3)
+    cost = None
+    for _ in range(cfg.n_iter):
+        res, d, r2 = _residuals(p, A_, B, M)
+        W0 = valid[:, None] / (var0 + motion2 / r2)
+        z = res * np.sqrt(W0)
+        rho, w = _rho_w(z, cfg)
+        cost = (rho * (W0 > 0)).sum(-1)
+        J = np.stack([-d[..., 1], d[..., 0]], axis=-1) / r2[..., None]    # d res / d p
+        ww = (w * W0)[..., None]
+        H = np.einsum("...ki,...kj->...ij", J * ww, J)
+        g = np.einsum("...ki,...k->...i", J * ww, res)
+        H = H + (lam[..., None, None] + 1e-9) * np.eye(2) * (np.trace(H, axis1=-2, axis2=-1)[..., None, None] / 2 + 1e-9)
+        step = -np.linalg.solve(H, g[..., None])[..., 0]
+        p_new = np.clip(p + step, lo, hi)
+        res_n, _, _ = _residuals(p_new, A_, B, M)
+        cost_n = (_rho_w(res_n * np.sqrt(W0), cfg)[0] * (W0 > 0)).sum(-1)
+        better = cost_n <= cost
+        p = np.where(better[..., None], p_new, p)
+        lam = np.where(better, lam * 0.3, lam * 10.0)
+        cost = np.where(better, cost_n, cost)
+    best = np.argmin(cost, axis=1)
+    n = np.arange(len(best))
+    xy = p[n, best]
+    res, d, r2 = _residuals(xy[:, None], A_, B, M)
+    Wf = (valid[:, None] / (var0 + motion2 / r2))[:, 0]
+    J = (np.stack([-d[..., 1], d[..., 0]], axis=-1) / r2[..., None])[:, 0]
+    _, w = _rho_w(res[:, 0] * np.sqrt(Wf), cfg)
+    H = np.einsum("nki,nkj->nij", J * (w * Wf)[..., None], J) + 1e-9 * np.eye(2)
+    cov = np.linalg.inv(H)
+    nb = np.maximum(valid.sum(-1), 1)
+    return xy, cov, cost[n, best] / nb
+
+
+def _starts(ap_xy_newest, beta_newest, have, lo, hi):
+    """Multi-start points per epoch: WLS line intersection, pairwise ray intersections, region centre."""
+    N, A_, _ = ap_xy_newest.shape
+    u = np.stack([np.cos(beta_newest), np.sin(beta_newest)], -1)
+    nrm = np.stack([-u[..., 1], u[..., 0]], -1) * have[..., None]
+    Mm = np.einsum("nai,naj->nij", nrm, nrm) + 1e-6 * np.eye(2)
+    bb = np.einsum("nai,naj,naj->ni", nrm, nrm, ap_xy_newest)
+    starts = [np.linalg.solve(Mm, bb[..., None])[..., 0], np.broadcast_to((lo + hi) / 2, (N, 2))]
+    for i in range(A_):
+        for j in range(i + 1, A_):
+            # p = a_i + s u_i = a_j + r u_j
+            D = np.stack([u[:, i], -u[:, j]], -1)
+            det = np.linalg.det(D)
+            okd = np.abs(det) > 1e-3
+            Dsafe = np.where(okd[:, None, None], D, np.eye(2))
+            sr = np.linalg.solve(Dsafe, (ap_xy_newest[:, j] - ap_xy_newest[:, i])[..., None])[..., 0]
+            cand = ap_xy_newest[:, i] + sr[:, :1] * u[:, i]
+            ok = okd & have[:, i] & have[:, j] & (sr[:, 0] > 0) & (sr[:, 1] > 0)
+            starts.append(np.where(ok[:, None], cand, starts[0]))
+    return np.clip(np.stack(starts, axis=1), lo, hi)
+
+
+def snapshot_batch(aps: list[AccessPoint], b: BearingArrays, epochs: np.ndarray, cfg: LocalizerConfig,
+                   chunk: int = 4000) -> SnapshotResult:
+    """Fixes at ``epochs`` (sorted times); epochs with fewer than ``cfg.min_aps`` APs in the window get NaN."""
+    lo, hi = region_of(aps, cfg.region_margin_m)
+    ap_xy_all = np.array([a.xy_m for a in aps], dtype=float)
+    ap_yaw = np.array([a.yaw_rad for a in aps], dtype=float)
+    ap_lin = np.array([a.linear for a in aps], dtype=bool)
+    N = len(epochs)
+    xy = np.full((N, 2), np.nan)
+    sig = np.full(N, np.nan)
+    cost = np.full(N, np.nan)
+    n_aps_out = np.zeros(N, dtype=int)
+    for s in range(0, N, chunk):
+        ep = epochs[s:s + chunk]
+        apk, aoa, sigma, valid, newest, age = gather_windows(b, len(aps), ep, cfg)
+        n_aps = (newest >= 0).sum(1)
+        n_aps_out[s:s + chunk] = n_aps
+        use = n_aps >= cfg.min_aps
+        if not use.any():
+            continue
+        apk, aoa, sigma, valid, newest, age = apk[use], aoa[use], sigma[use], valid[use], newest[use], age[use]
+        lin = ap_lin[apk]
+        beta = ap_yaw[apk] + aoa
+        mirror = ap_yaw[apk] + (np.pi - aoa) if cfg.mirror == "mixture" else None
+        if mirror is not None:
+            mirror = np.where(lin, mirror, beta)
+        sigma_eff = _effective_sigma(aoa, sigma, lin, cfg)
+        have = newest >= 0
+        beta_new = ap_yaw[None, :] + b.aoa_rad[np.maximum(newest, 0)]
+        starts = _starts(np.broadcast_to(ap_xy_all, (len(beta_new),) + ap_xy_all.shape), beta_new, have, lo, hi)
+        p, cov, c = solve_batch(ap_xy_all[apk], beta, sigma_eff, valid, starts, lo, hi, cfg, mirror, age)
+        idx = np.arange(s, s + len(ep))[use]
+        xy[idx] = p
+        sig[idx] = np.sqrt(np.clip(np.trace(cov, axis1=1, axis2=2) / 2.0, 0, None))
+        cost[idx] = c
+    return SnapshotResult(epochs, xy, sig, n_aps_out, cost)
+
+
+__all__ = ["BearingArrays", "SnapshotResult", "gather_windows", "region_of", "snapshot_batch", "solve_batch"]
