@@ -51,7 +51,7 @@ sshd:
 	fi
 
 test: setup
-	WIROS_SETUP_DONE=1 VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
+	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
 
 # For now: the CLI help, and the decode of the sample capture when the shared data is present.
 demo: setup

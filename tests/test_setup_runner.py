@@ -59,4 +59,10 @@ def test_make_setup_is_idempotent() -> None:
     res = _run(["make", "-n", "deps", "msgs", "ament"])
     assert res.returncode == 0, res.stderr
     commands = [line for line in res.stdout.splitlines() if line.strip() and not line.startswith("make")]
+    setup_done = float(os.environ["WIROS_SETUP_DONE"])  # epoch seconds when make test finished setup
+    inputs = [REPO_ROOT / "requirements.txt", REPO_ROOT / "pyproject.toml", REPO_ROOT / "tools" / "register_ament.py",
+              *(p for p in (REPO_ROOT / "msgs").rglob("*") if p.is_file())]
+    changed = [str(p.relative_to(REPO_ROOT)) for p in inputs if p.stat().st_mtime > setup_done + 1]
+    if commands and changed:
+        pytest.skip(f"setup inputs edited during this test run: {changed}")
     assert commands == [], f"make setup would redo work: {commands}"
