@@ -258,3 +258,30 @@ def test_truncated_copy_of_real_conversion(tmp_path: Path) -> None:
         f.truncate(cut.stat().st_size * 2 // 3)
     with pytest.raises(CaptureError, match=str(cut)):
         list(read_frames(cut))
+
+
+def _describe(fielddef: tuple) -> str:
+    kind, rest = fielddef
+    if kind.name == "BASE":
+        return rest[0]
+    if kind.name == "NAME":
+        return rest.split("/")[-1]
+    inner, size = rest
+    return f"{_describe(inner)}[{size if kind.name == 'ARRAY' else ''}]"
+
+
+UPSTREAM_FIELDS = {  # ucsdwcsng/rf_msgs, field for field: compatibility with existing bags and nodes depends on it
+    "Wifi": "Header header, uint8 ap_id, uint8[] txmac, uint8 chan, uint32 n_sub, uint8 n_rows, uint8 n_cols, "
+            "uint8 bw, uint8 mcs, int32 rssi, uint32 fc, uint32 seq_num, float64[] csi_real, float64[] csi_imag, "
+            "string rx_id, uint32 msg_id",
+    "Bearing": "Header header, uint8 ap_id, uint8[] txmac, uint8 n_tx, uint8 n_rx, uint32 seq, int32[] rssi, "
+               "float64[] aoa",
+    "Station": "Header header, uint8[6] mac, int32 channel, int32 rssi",
+    "AccessPoints": "Header header, Station[] aps",
+}
+
+
+@pytest.mark.parametrize("name", sorted(UPSTREAM_FIELDS))
+def test_upstream_message_definitions_unchanged(name: str) -> None:
+    _consts, fields = wifi_typestore().fielddefs[f"rf_msgs/msg/{name}"]
+    assert ", ".join(f"{_describe(t)} {n}" for n, t in fields) == UPSTREAM_FIELDS[name]
