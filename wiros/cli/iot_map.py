@@ -1,0 +1,46 @@
+"""``wiros iot-map``: triangulate the transmitters a robot hears into a device map (CSV + optional HTML report)."""
+
+from __future__ import annotations
+
+import argparse
+
+from wiros.bearing.io import read_bearings_csv
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("iot-map", help="map IoT devices from robot poses and robot-side bearings")
+    p.add_argument("--poses", required=True, help="poses CSV t,x,y,yaw")
+    p.add_argument("--bearings", required=True, help="bearings CSV")
+    p.add_argument("--robot-id", required=True, help="rx_id of the robot's receiver")
+    p.add_argument("--out", required=True, help="DEVICES CSV mac,x,y,sigma_x,sigma_y,n_bearings,status")
+    p.add_argument("--report", default=None, help="HTML report path")
+    p.add_argument("--truth", default=None, help="optional truth CSV mac,x,y (drawn in the report)")
+    p.add_argument("--config", default=None, help="iot mapper YAML (default: wiros/config/iot_mapper.yaml)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import csv
+    from pathlib import Path
+
+    import yaml
+
+    from iot_mapping.mapper import MapperConfig, map_devices, read_poses_csv, write_devices_csv
+
+    cfg_path = Path(args.config) if args.config else Path(__file__).resolve().parents[1] / "config" / "iot_mapper.yaml"
+    data = yaml.safe_load(cfg_path.read_text()) if cfg_path.exists() else {}
+    cfg = MapperConfig.from_dict((data or {}).get("mapper"))
+    poses = read_poses_csv(args.poses)
+    devices = map_devices(poses, read_bearings_csv(args.bearings), args.robot_id, cfg)
+    write_devices_csv(args.out, devices)
+    if args.report:
+        from iot_mapping.report import write_report
+
+        truth = None
+        if args.truth:
+            with open(args.truth, newline="") as fh:
+                truth = {r["mac"].lower(): (float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)}
+        write_report(args.report, poses, devices, truth)
+    n_ok = sum(d.status == "ok" for d in devices)
+    print(f"wiros iot-map: {n_ok} resolved, {len(devices) - n_ok} unresolved -> {args.out}")
+    return 0
