@@ -221,3 +221,23 @@ def test_injection_through_service_rejected(virtual_router_factory, ros_processe
             assert not res.success and "MAC filter" in res.result
         assert proc.poll() is None
     assert not marker.exists()
+
+
+def test_password_auth_never_logged_or_on_command_line(virtual_router_factory, ros_processes, tmp_path):
+    secret = "pw-Z9q-not-in-logs"
+    port = free_udp_port()
+    (router,) = virtual_router_factory(1, ssh="paramiko", udp_dest=("127.0.0.1", port),
+                                       extra=["--ssh-password", secret])   # the test router's own CLI only
+    params = node_params(tmp_path, router, port, ssh_key_file="")
+    proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "-r", "__ns:=/rp", "--params-file",
+                          str(params)], {"RCUTILS_LOGGING_USE_STDOUT": "1", "WIROS_SSH_PASSWORD": secret})
+    wait_for_line(proc, "listening on UDP", timeout_s=30)
+    with ros_test_node("csi_node_test_pw") as node:
+        t = Topics(node, "/rp")
+        t.wait_csi(lambda m: m.chan == 42, n=2)
+        # the service works over the password-authenticated session too
+        assert t.call(157, 80, "").success
+        assert secret not in " ".join(Path(f"/proc/{proc.pid}/cmdline").read_text().split("\0"))
+    out, err = stop_process(proc)
+    assert "router: configure (startup) done" in out
+    assert secret not in out and secret not in err
