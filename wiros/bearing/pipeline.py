@@ -21,6 +21,10 @@ from wiros.bearing.preprocess import Prepared, preprocess
 from wiros.bearing.types import Bearing
 
 
+DEFAULT_ALGORITHM = "full_svd"   # best measured (bench/RESULTS.md "Bearing estimators"): accurate, direct-path
+                                # selection on the range axis, benefits from windows, ~0.5 ms/frame
+
+
 @dataclass
 class _TxState:
     frames: deque
@@ -35,7 +39,7 @@ class BearingPipeline:
     ``tx_array``: geometry of MIMO transmitters, enables AoD for algorithms that do not estimate it themselves.
     """
 
-    def __init__(self, array: ArrayGeometry, algorithm: str = "music", calibrations: CalibrationStore | None = None,
+    def __init__(self, array: ArrayGeometry, algorithm: str = DEFAULT_ALGORITHM, calibrations: CalibrationStore | None = None,
                  rssi_threshold_dbm: float = -65.0, window: int = 10, window_s: float = 2.0,
                  max_transmitters: int = 256, ttl_s: float = 30.0, tx_array: ArrayGeometry | None = None,
                  grid: Grid | None = None, with_profile: bool = False, require_calibration: bool = False,
@@ -133,4 +137,4 @@ class BearingPipeline:
         return len(self._state)
 
 
-__all__ = ["BearingPipeline"]
+__all__ = ["DEFAULT_ALGORITHM", "BearingPipeline"]

@@ -10,7 +10,8 @@ Steps (``preprocess``), in order:
 4. data-subcarrier selection (:func:`subcarrier_layout` ``data_index``);
 5. sampling-time-offset removal: one linear phase across subcarriers *common to all chains* (inter-antenna phase and
    therefore AoA is untouched). The slope is the angle of the lag-one autocorrelation over adjacent subcarriers
-   summed over all chains, so no phase unwrapping is needed and wrapping cannot break it; the delay it removes is the
+   summed over all chains (PHY-status positions excluded), so no phase unwrapping is needed and wrapping cannot break
+   it; the delay it removes is the
    power-weighted mean delay, so relative path lengths of the direct path can be slightly negative;
 6. PHY-status words: the firmware overwrites subcarrier +2 (40/80 MHz) or +28 (20 MHz) with PhyRxStatus. At 40/80
    MHz subcarrier +2 is *interpolated* (complex linear, after step 5 so the phase is nearly flat) from its data
@@ -105,9 +106,14 @@ def select_chains(valid: np.ndarray, csi: np.ndarray) -> tuple[np.ndarray, np.nd
     return rx, tx
 
 
-def remove_sto(csi: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, float]:
-    """Remove the common linear phase across subcarriers; returns (csi, removed delay in seconds)."""
+def remove_sto(csi: np.ndarray, k: np.ndarray, exclude: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Remove the common linear phase across subcarriers; returns (csi, removed delay in seconds).
+    ``exclude``: positions (into k) not to use, e.g. the PHY-status words (arbitrary values that would otherwise
+    dominate the lag product)."""
     adjacent = np.flatnonzero(np.diff(k) == 1)
+    if exclude is not None and np.size(exclude):
+        bad = np.isin(adjacent, exclude) | np.isin(adjacent + 1, exclude)
+        adjacent = adjacent[~bad]
     lag = np.vdot(csi[adjacent].ravel(), csi[adjacent + 1].ravel())   # Σ conj(h_k) h_{k+1}
     if lag == 0:
         return csi, 0.0
@@ -144,7 +150,7 @@ def preprocess(frame, calibration=None, apply_sto: bool = True) -> Prepared:
     csi = correct_subband_rotation(raw, plan.bw_mhz)[np.ix_(plan.raw_index, rx, tx)]
     sto = 0.0
     if apply_sto:
-        csi, sto = remove_sto(csi, plan.k)
+        csi, sto = remove_sto(csi, plan.k, plan.interp_pos)
     if plan.interp_pos.size:
         w = plan.interp_w[:, None, None]
         csi[plan.interp_pos] = (1 - w) * csi[plan.interp_lo] + w * csi[plan.interp_hi]

@@ -10,7 +10,9 @@ def register(sub) -> None:
     p.add_argument("capture")
     p.add_argument("--array", required=True, help="array YAML or preset name (the receiver's array frame)")
     p.add_argument("--calibration", action="append", default=[], help="calibration file or directory (repeatable)")
-    p.add_argument("--algo", default="music", help="estimator (fft, aoa_only, full_svd, rx_svd, music, spotfi, aod)")
+    p.add_argument("--algo", default="full_svd",
+                   help="estimator (fft, aoa_only, full_svd, rx_svd, music, spotfi, aod); default full_svd, the best "
+                        "measured (bench/RESULTS.md)")
     p.add_argument("--rssi-threshold", type=float, default=-65.0, help="drop frames below this RSSI (dBm)")
     p.add_argument("--window", type=int, default=1, help="frames per transmitter window (static receivers: 10+)")
     p.add_argument("--tx-array", default=None, help="transmitter array (enables AoD for MIMO transmitters)")

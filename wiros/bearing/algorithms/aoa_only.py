@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, angle_steering, aoa_sigma, interp_grid,
+from wiros.bearing.algorithms.base import (SigmaParams, BearingEstimator, Estimate, angle_steering, estimate_snr, interp_grid,
                                            refine_peak_1d, register)
 from wiros.bearing.types import Profile
 
@@ -21,19 +21,19 @@ def spatial_covariance(frames) -> np.ndarray:
 @register
 class AoaOnlyEstimator(BearingEstimator):
     name = "aoa_only"
+    sigma_params = SigmaParams(kappa=0.03, floor_rad=float(np.deg2rad(0.01)))
     profile_kind = "aoa"
 
     def estimate_window(self, frames, with_profile) -> Estimate:
         p = frames[-1]
         r = spatial_covariance(frames)
         a = angle_steering(self.positions(p), self.grid.theta_rad, float(np.mean(p.freqs_hz)))
-        power = np.einsum("tm,mn,tn->t", a.conj(), r, a).real
+        power = np.sum((a.conj() @ r) * a, axis=1).real
         i = int(np.argmax(power))
         theta = interp_grid(self.grid.theta_rad, refine_peak_1d(power, i, self.grid.periodic))
-        w = np.linalg.eigvalsh(r)[::-1]
-        m = w.size
-        rest = max(float(w[1:].mean()), 1e-12 * float(w[0]) + 1e-300)
-        snr = max(float(w[0] - rest) / (m * rest), 0.0)
-        sigma = aoa_sigma(self.positions(p), theta, float(np.mean(p.freqs_hz)), snr, len(frames))
+        m = r.shape[0]
+        snr = estimate_snr(p.csi, p.baseband_hz)
+        n_snap = sum(f.csi.shape[2] for f in frames) / max(1, p.csi.shape[2])
+        sigma = self.sigma_model(p, theta, snr, n_snap, power, i, float(power[i] / (m * np.trace(r).real)))
         prof = Profile(power, self.grid.theta_rad, None, "aoa") if with_profile else None
         return Estimate(theta, sigma, profile=prof)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from wiros.arrays import ArrayGeometry, rtac86u_ula
-from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, Grid, angle_steering, aoa_sigma,
+from wiros.bearing.algorithms.base import (SigmaParams, BearingEstimator, Estimate, Grid, angle_steering, aoa_sigma,
                                            delay_steering, interp_grid, refine_peak_1d, register)
 from wiros.convention import fold_to_front, wrap_angle
 
@@ -47,6 +47,7 @@ def estimate_aod(frames, theta_rad: float, range_m: float, rx_positions: np.ndar
 @register
 class AodEstimator(BearingEstimator):
     name = "aod"
+    sigma_params = SigmaParams(kappa=0.02, floor_rad=float(np.deg2rad(0.02)))
 
     def __init__(self, array: ArrayGeometry, tx_array: ArrayGeometry | None = None, **kwargs) -> None:
         super().__init__(array, **kwargs)
@@ -55,7 +56,8 @@ class AodEstimator(BearingEstimator):
     def estimate_window(self, frames, with_profile) -> Estimate:
         p = frames[-1]
         power = self.profile_2d(p.csi.transpose(2, 0, 1), p)
-        est = self.finish_2d(power, frames, with_profile)
+        k, m = p.csi.shape[:2]
+        est = self.finish_2d(power, frames, with_profile, energy=k * m * float(np.vdot(p.csi, p.csi).real))
         out = estimate_aod(frames, est.aoa_rad, est.range_m, self.positions(p), self.tx_array)
         if out is not None:
             est.aod_rad, est.sigma_aod_rad = out[0], out[1]

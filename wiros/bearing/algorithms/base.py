@@ -19,7 +19,16 @@ from wiros.bearing.preprocess import Prepared
 from wiros.bearing.types import Profile
 from wiros.convention import SPEED_OF_LIGHT_M_S, fold_to_front, wrap_angle
 
-SIGMA_FLOOR_RAD = np.deg2rad(0.1)  # residual model error; tuned on the simulator (see bench)
+SIGMA_FLOOR_RAD = np.deg2rad(0.1)  # residual model error
+
+
+@dataclass(frozen=True)
+class SigmaParams:
+    """Uncertainty model constants (see :func:`calibrated_sigma`): multipath-bias gain ``kappa`` and a floor."""
+
+    kappa: float = 1.0
+    floor_rad: float = float(SIGMA_FLOOR_RAD)
+    ambiguity_rel_std: float = 0.05
 
 
 @dataclass
@@ -141,6 +150,44 @@ def pick_direct_path(power: np.ndarray, grid: Grid, rel_threshold: float = 0.5) 
     return interp_grid(grid.theta_rad, ti), interp_grid(grid.range_m, rj), i_best, j_best
 
 
+def local_maxima_2d(power: np.ndarray, periodic_theta: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i_theta, j_range) of strict-enough 2-D local maxima (>= all 8 neighbours), excluding the first and
+    last range bins (a peak there is the grid edge, not a path) and, for a non-periodic θ grid, the θ edges."""
+    pad = np.pad(power, ((1, 1), (1, 1)), mode="wrap" if periodic_theta else "constant", constant_values=-np.inf)
+    if periodic_theta:
+        pad[:, 0] = pad[:, -1] = -np.inf
+    n_t, n_r = power.shape
+    is_max = np.ones(power.shape, bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di or dj:
+                is_max &= power >= pad[1 + di:1 + di + n_t, 1 + dj:1 + dj + n_r]
+    is_max[:, 0] = is_max[:, -1] = False
+    if not periodic_theta:
+        is_max[0, :] = is_max[-1, :] = False
+    return np.nonzero(is_max)
+
+
+def pick_direct_path_peaks(power: np.ndarray, strength: np.ndarray, grid: Grid, rel_threshold: float = 0.5,
+                           max_peaks: int = 8) -> tuple[float, float, int, int]:
+    """Direct path of a *pseudo-spectrum* (MUSIC/SpotFi): among its ``max_peaks`` highest local maxima, those whose
+    ``strength`` (a beamformer power on the same grid, which spurious subspace peaks lack) is at least
+    ``rel_threshold`` of the strongest candidate; the earliest in range wins. Falls back to the global maximum."""
+    ii, jj = local_maxima_2d(power, grid.periodic)
+    if ii.size == 0:
+        i_best, j_best = np.unravel_index(int(np.argmax(power)), power.shape)
+    else:
+        top = np.argsort(power[ii, jj])[::-1][:max_peaks]
+        ii, jj = ii[top], jj[top]
+        s = strength[ii, jj]
+        ok = s >= rel_threshold * s.max()
+        k = np.flatnonzero(ok)[int(np.argmin(jj[ok]))]
+        i_best, j_best = int(ii[k]), int(jj[k])
+    ti = refine_peak_1d(power[:, j_best], int(i_best), grid.periodic)
+    rj = refine_peak_1d(power[i_best, :], int(j_best), False)
+    return interp_grid(grid.theta_rad, ti), interp_grid(grid.range_m, rj), int(i_best), int(j_best)
+
+
 def aoa_sigma(positions_m: np.ndarray, theta_rad: float, freq_hz: float, snr: float, n_eff: float) -> float:
     """CRB-like 1-sigma AoA (rad) of one path at per-element SNR ``snr`` with ``n_eff`` independent snapshots:
     ``var = 1 / (2 · snr · n_eff · Σ_m (k · ∂(r_m·u)/∂θ − mean)²)``, plus a floor for residual model error."""
@@ -151,6 +198,88 @@ def aoa_sigma(positions_m: np.ndarray, theta_rad: float, freq_hz: float, snr: fl
         return float(np.pi)
     var = 1.0 / (2.0 * snr * n_eff * spread)
     return float(min(np.pi, np.sqrt(var + SIGMA_FLOOR_RAD ** 2)))
+
+
+def peak_width_rad(cut: np.ndarray, i: int, step_rad: float, periodic: bool) -> float:
+    """Gaussian-equivalent width of the peak at index i of a power cut: ``(−d² ln P/dθ²)^(-1/2)`` (rad)."""
+    n = cut.size
+    if periodic:
+        lo, hi = cut[(i - 1) % n], cut[(i + 1) % n]
+    else:
+        i = min(max(i, 1), n - 2)
+        lo, hi = cut[i - 1], cut[i + 1]
+    eps = 1e-300
+    d2 = (np.log(lo + eps) - 2 * np.log(cut[i] + eps) + np.log(hi + eps)) / step_rad ** 2
+    if not np.isfinite(d2) or d2 >= 0:
+        return float(np.pi)
+    return float(min(np.pi, 1.0 / np.sqrt(-d2)))
+
+
+def ambiguity_var(cut: np.ndarray, i: int, grid: Grid, rel_std: float) -> float:
+    """Variance added by a competing peak of the cut (grating lobe at a ULA's end-fire, a comparable reflection):
+    ``Δθ² · P(competitor wins)`` with ``P = Q((1 − ρ) / rel_std)``, ρ = competitor / chosen peak power, Δθ their
+    separation and ``rel_std`` the relative uncertainty of a peak's power (noise + model error)."""
+    from math import erfc, sqrt
+
+    n = cut.size
+    left = np.roll(cut, 1) if grid.periodic else np.concatenate([[-np.inf], cut[:-1]])
+    right = np.roll(cut, -1) if grid.periodic else np.concatenate([cut[1:], [-np.inf]])
+    peaks = np.flatnonzero((cut >= left) & (cut > right))
+    i = min(max(i, 0), n - 1)
+    peaks = peaks[np.abs(peaks - i) > 1]
+    if peaks.size == 0 or cut[i] <= 0 or rel_std <= 0:
+        return 0.0
+    k = peaks[int(np.argmax(cut[peaks]))]
+    rho = min(1.0, float(cut[k] / cut[i]))
+    p_win = 0.5 * erfc((1.0 - rho) / (rel_std * sqrt(2.0)))
+    dtheta = float(abs(wrap_angle(grid.theta_rad[k] - grid.theta_rad[i])))
+    return dtheta ** 2 * p_win
+
+
+def calibrated_sigma(positions_m: np.ndarray, theta_rad: float, freqs_hz: np.ndarray, snr: float,
+                     n_snapshots: float, grid: Grid, cut: np.ndarray | None, i_peak: int | None,
+                     params: SigmaParams, fit_fraction: float | None = None) -> float:
+    """Per-bearing 1-sigma AoA (rad): ``σ² = CRB + (κ · w)² · ε + floor²``.
+
+    - CRB: the single-path bound of :mod:`wiros.sim.crb` (all subcarriers, ``n_snapshots`` = frames x streams,
+      per-element ``snr``): the noise part, reached in clean line of sight.
+    - ``w``: the peak's width from the curvature of the log-power cut at the chosen peak (:func:`peak_width_rad`).
+    - ``ε``: the part of the energy the single chosen path does *not* explain beyond noise,
+      ``max(0, 1 − fit_fraction − 1/(1+snr))``: multipath biases a peak by a fraction of its width that grows with
+      the unexplained energy. ``κ`` and the floor are fitted per estimator on simulated multipath scenes
+      (bench/bench_bearing.py, std(err/σ) in RESULTS.md);
+    - plus :func:`ambiguity_var` for a competing peak of the same cut."""
+    f = np.asarray(freqs_hz, float).ravel()
+    d = np.asarray(positions_m) @ np.array([-np.sin(theta_rad), np.cos(theta_rad)])
+    spread = float(np.sum((d - d.mean()) ** 2))
+    w2 = float(np.sum((2.0 * np.pi * f / SPEED_OF_LIGHT_M_S) ** 2))
+    if spread <= 0 or not np.isfinite(snr) or snr <= 0 or n_snapshots <= 0:
+        return float(np.pi)
+    var = 1.0 / (2.0 * snr * n_snapshots * w2 * spread)
+    if cut is not None and i_peak is not None and fit_fraction is not None and np.isfinite(fit_fraction):
+        width = peak_width_rad(np.asarray(cut, float), int(i_peak), float(grid.theta_rad[1] - grid.theta_rad[0]),
+                               grid.periodic)
+        eps = max(0.0, 1.0 - float(fit_fraction) - 1.0 / (1.0 + snr))
+        var += (params.kappa * width) ** 2 * eps
+    if cut is not None and i_peak is not None:
+        var += ambiguity_var(np.asarray(cut, float), int(i_peak), grid, float(np.hypot(params.ambiguity_rel_std, np.sqrt(2.0 / max(snr * n_snapshots * f.size * d.size, 1e-12)))))
+    return float(min(np.pi, np.sqrt(var + params.floor_rad ** 2)))
+
+
+def estimate_snr(csi: np.ndarray, baseband_hz: np.ndarray) -> float:
+    """Per-element SNR from the CSI itself, unaffected by multipath: the noise power is the mean squared second
+    difference along consecutive subcarriers divided by 6 (a channel with a delay spread of tens of ns is nearly
+    linear over 3 subcarriers; white noise has E|n₋ − 2n₀ + n₊|² = 6σ²)."""
+    k = np.round(np.asarray(baseband_hz) / 312_500.0).astype(int)
+    mid = np.flatnonzero((k[1:-1] - k[:-2] == 1) & (k[2:] - k[1:-1] == 1)) + 1
+    if mid.size == 0:
+        return spatial_snr(csi)
+    d2 = csi[mid - 1] - 2.0 * csi[mid] + csi[mid + 1]
+    noise = float(np.mean(np.abs(d2) ** 2)) / 6.0
+    total = float(np.mean(np.abs(csi) ** 2))
+    if noise <= 0:
+        return 1e6
+    return float(min(max(total - noise, 0.0) / noise, 1e6))
 
 
 def spatial_snr(csi: np.ndarray) -> float:
@@ -168,6 +297,7 @@ class BearingEstimator:
     name: ClassVar[str] = ""
     profile_kind: ClassVar[str] = "aoa_range"
     uses_window: ClassVar[bool] = True
+    sigma_params: ClassVar[SigmaParams] = SigmaParams()
 
     def __init__(self, array: ArrayGeometry, grid: Grid | None = None, direct_path_threshold: float = 0.5,
                  sigma_scale: float = 1.0, **options) -> None:
@@ -176,6 +306,7 @@ class BearingEstimator:
         self.direct_path_threshold = float(direct_path_threshold)
         self.sigma_scale = float(sigma_scale)
         self.options = options
+        self._conj_cache: dict = {}
 
     def positions(self, p: Prepared) -> np.ndarray:
         return self.array.positions_m[p.rx_chains]
@@ -210,22 +341,56 @@ class BearingEstimator:
         return angle_steering(self.positions(p), self.grid.theta_rad, centre), \
             delay_steering(p.baseband_hz, self.grid.range_m)
 
+    def conj_steering(self, p: Prepared) -> tuple[np.ndarray, np.ndarray]:
+        """Conjugated (angle, delay) steering matrices, cached per (positions, channel, subcarriers, grid)."""
+        key = (p.chan, p.bw_mhz, p.rx_chains.tobytes(), p.baseband_hz.size)
+        hit = self._conj_cache.get(key)
+        if hit is None:
+            a, tau = self.steering(p)
+            hit = (np.ascontiguousarray(a.conj()), np.ascontiguousarray(tau.conj()))
+            if len(self._conj_cache) > 32:
+                self._conj_cache.clear()
+            self._conj_cache[key] = hit
+        return hit
+
+    def profile_2d_each(self, vectors: np.ndarray, p: Prepared) -> np.ndarray:
+        """|Σ_km conj(A[θ,m] T[k,d]) X_c[k,m]|² for each X_c = vectors[c] (K, M): (C, n_theta, n_range).
+        Two matmuls with the cached steering (delay matched filter, then the angle beamformer)."""
+        a_c, tau_c = self.conj_steering(p)
+        y = np.matmul(np.swapaxes(vectors, 1, 2), tau_c)        # (C, M, n_range)
+        z = np.matmul(a_c, y)                                     # (C, n_theta, n_range)
+        return z.real ** 2 + z.imag ** 2
+
     def profile_2d(self, vectors: np.ndarray, p: Prepared) -> np.ndarray:
         """Σ_c |Σ_km conj(A[θ,m] T[k,d]) X_c[k,m]|² for X_c = vectors[c] (K, M): (n_theta, n_range)."""
-        a, tau = self.steering(p)
-        y = np.einsum("ckm,kd->cmd", vectors, tau.conj(), optimize=True)  # (C, M, n_range): delay matched filter
-        z = np.einsum("tm,cmd->ctd", a.conj(), y, optimize=True)           # (C, n_theta, n_range)
-        return np.sum(z.real ** 2 + z.imag ** 2, axis=0)
+        return self.profile_2d_each(vectors, p).sum(axis=0)
 
     def finish_2d(self, power: np.ndarray, frames: list[Prepared], with_profile: bool, snr: float | None = None,
-                  n_paths: int | None = None) -> Estimate:
+                  n_paths: int | None = None, strength: np.ndarray | None = None,
+                  energy: float | None = None) -> Estimate:
+        """Direct path + sigma from a 2-D profile. ``strength``: a beamformer power on the same grid, given for
+        pseudo-spectra (the direct path is then chosen among the pseudo-spectrum's peaks, see
+        :func:`pick_direct_path_peaks`). ``energy``: the value the (strength) profile would reach at a path that
+        explains all the data (for the fit fraction of the uncertainty model)."""
         newest = frames[-1]
-        theta, rng, _, _ = pick_direct_path(power, self.grid, self.direct_path_threshold)
+        if strength is None:
+            theta, rng, i, j = pick_direct_path(power, self.grid, self.direct_path_threshold)
+            curv_power = power
+        else:
+            theta, rng, i, j = pick_direct_path_peaks(power, strength, self.grid, self.direct_path_threshold)
+            curv_power = strength
         if snr is None:
-            snr = spatial_snr(newest.csi)
-        sigma = aoa_sigma(self.positions(newest), theta, float(np.mean(newest.freqs_hz)), snr, len(frames))
+            snr = estimate_snr(newest.csi, newest.baseband_hz)
+        fit = float(curv_power[i, j] / energy) if energy else None
+        sigma = self.sigma_model(newest, theta, snr, len(frames), curv_power[:, j], i, fit)
         prof = Profile(power, self.grid.theta_rad, self.grid.range_m, "aoa_range") if with_profile else None
         return Estimate(theta, sigma, profile=prof, range_m=rng, n_paths=n_paths)
+
+    def sigma_model(self, p: Prepared, theta: float, snr: float, n_frames: int, cut: np.ndarray | None = None,
+                    i_peak: int | None = None, fit_fraction: float | None = None) -> float:
+        """1-sigma AoA of an estimate (see :func:`calibrated_sigma`)."""
+        return calibrated_sigma(self.positions(p), theta, p.freqs_hz, snr, n_frames * p.csi.shape[2],
+                                self.grid, cut, i_peak, self.sigma_params, fit_fraction)
 
 
 REGISTRY: dict[str, type[BearingEstimator]] = {}

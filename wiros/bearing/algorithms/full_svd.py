@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
+from wiros.bearing.algorithms.base import SigmaParams, BearingEstimator, Estimate, register
 
 
 def stacked_columns(frames) -> np.ndarray:
@@ -30,9 +30,10 @@ def principal_subspace(y: np.ndarray, n: int | None = None) -> tuple[np.ndarray,
 @register
 class FullSvdEstimator(BearingEstimator):
     name = "full_svd"
+    sigma_params = SigmaParams(kappa=0.02, floor_rad=float(np.deg2rad(0.02)))
 
     def estimate_window(self, frames, with_profile) -> Estimate:
         p = frames[-1]
         u, _ = principal_subspace(stacked_columns(frames), 1)
         power = self.profile_2d(u[:, :1].T.reshape(1, *p.csi.shape[:2]), p)
-        return self.finish_2d(power, frames, with_profile)
+        return self.finish_2d(power, frames, with_profile, energy=float(p.csi.shape[0] * p.csi.shape[1]))

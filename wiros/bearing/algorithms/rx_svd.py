@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
+from wiros.bearing.algorithms.base import SigmaParams, BearingEstimator, Estimate, register
 
 
 @register
 class RxSvdEstimator(BearingEstimator):
     name = "rx_svd"
+    sigma_params = SigmaParams(kappa=0.02, floor_rad=float(np.deg2rad(0.02)))
 
     def estimate_window(self, frames, with_profile) -> Estimate:
         p = frames[-1]
@@ -22,4 +23,5 @@ class RxSvdEstimator(BearingEstimator):
         s = np.sum(u.conj() * ref, axis=1)
         u = u * np.exp(1j * np.angle(s))[:, None]
         power = self.profile_2d(u[None], p)
-        return self.finish_2d(power, frames, with_profile)
+        k, m = u.shape
+        return self.finish_2d(power, frames, with_profile, energy=float(k * m * k))

@@ -16,8 +16,8 @@ from functools import lru_cache
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, angle_steering, delay_steering, mdl_order,
-                                           register, spatial_snr)
+from wiros.bearing.algorithms.base import (SigmaParams, BearingEstimator, Estimate, angle_steering, delay_steering, mdl_order,
+                                           register)
 from wiros.bearing.errors import BadCsi
 from wiros.csi.channels import SUBCARRIER_SPACING_HZ
 from wiros.errors import ParameterError
@@ -54,6 +54,7 @@ def spatial_order(positions_m: np.ndarray) -> np.ndarray:
 @register
 class SpotFiEstimator(BearingEstimator):
     name = "spotfi"
+    sigma_params = SigmaParams(kappa=0.05, floor_rad=float(np.deg2rad(0.02)))
 
     def estimate_window(self, frames, with_profile) -> Estimate:
         p = frames[-1]
@@ -83,7 +84,11 @@ class SpotFiEstimator(BearingEstimator):
         a = angle_steering(sub_pos, self.grid.theta_rad, float(np.mean(p.freqs_hz)))
         tau = delay_steering(ku[:n_len] * SUBCARRIER_SPACING_HZ, self.grid.range_m)
         u3 = us.T.reshape(n_paths, n_ant, n_len)
-        z = np.einsum("ta,ral,ld->rtd", a.conj(), u3, tau.conj(), optimize=True)
-        captured = np.sum(z.real ** 2 + z.imag ** 2, axis=0) / (n_ant * n_len)
+        y = np.matmul(u3, tau.conj())                                               # (r, A, n_range)
+        z = np.matmul(a.conj(), y)                                                  # (r, θ, n_range)
+        each = z.real ** 2 + z.imag ** 2
+        captured = each.sum(axis=0) / (n_ant * n_len)
         power = 1.0 / np.maximum(1.0 - captured, 1e-6)
-        return self.finish_2d(power, frames, with_profile, snr=spatial_snr(p.csi), n_paths=n_paths)
+        strength = np.tensordot(np.maximum(lam[:n_paths], 0.0), each, axes=1)
+        return self.finish_2d(power, frames, with_profile, n_paths=n_paths,
+                              strength=strength, energy=float(n_ant * n_len * np.maximum(lam, 0).sum()))
