@@ -1,0 +1,210 @@
+"""The demo's process graph, as a launch config for :mod:`wiros.launch` (written to ``<out>/launch.yaml``).
+
+Start order (stopped in reverse): sim odometry, bearing nodes, SLAM back end, kidnapped localizer, IoT mapper, the
+clock (fixes simulated time 0 far enough ahead for the rest to come up), the virtual routers (one per AP and one on
+the robot, each behind a real sshd when root and /usr/sbin/sshd are available, else the in-process paramiko server)
+and last the CSI nodes (one per router; each listens on its own UDP port and configures its router over SSH).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from wiros.demo.scenario import DemoConfig, KidnapSpec
+from wiros.demo.source import KIDNAP_ENV
+
+# node key -> (python module, what it is)
+NODE_MODULES = {"csi": "wiros.csi.node", "bearing": "wiros.bearing.node", "slam": "wiros_slam.node",
+                "localizer": "kidnapped.node", "iot": "iot_mapping.node"}
+
+
+# The CSI nodes start after their routers (a node whose first SSH connect fails hits a logging bug in csi_node's
+# router-state callback, see docs/demo.md); simulated time 0 leaves them this long each to come up.
+LEAD_PER_CSI_NODE_S = 3.0
+
+
+def module_available(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def free_port(address: str, kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind((address, 0))
+        return s.getsockname()[1]
+
+
+def ssh_mode(requested: str) -> str:
+    """``sshd`` (real OpenSSH on loopback) when possible and not refused, else ``paramiko``."""
+    if requested in ("sshd", "paramiko"):
+        return requested
+    from wiros.sim.sshd import sshd_available
+    return "sshd" if sshd_available() is None else "paramiko"
+
+
+@dataclass
+class RouterPlan:
+    radio: str            # scene id (ap1, robot)
+    address: str          # rx_id = router address
+    mac: str
+    array: str
+    is_robot: bool
+    ssh_port: int
+    udp_port: int
+    state_dir: Path
+    channel: int
+
+
+@dataclass
+class GraphPlan:
+    """Everything the demo and its report need to know about the graph."""
+
+    scene_path: Path
+    registry: Path
+    ssh: str
+    robot: RouterPlan
+    aps: list[RouterPlan]
+    devices: list[dict]
+    kidnap: KidnapSpec | None
+    nodes: dict[str, bool]           # which optional nodes are in the graph
+    missing: dict[str, str] = field(default_factory=dict)   # node -> why it is not
+    launch: dict = field(default_factory=dict)
+
+    @property
+    def routers(self) -> list[RouterPlan]:
+        return [*self.aps, self.robot]
+
+
+def _prepare_ssh(r: RouterPlan, ssh: str) -> dict:
+    """Generate the router's keys and known_hosts up front, so the CSI node can start (strict host-key check)
+    before its router does."""
+    from wiros.sim.sshd import ensure_keys, known_hosts_line
+    keys = ensure_keys(r.state_dir / "ssh")
+    keys.known_hosts.write_text(known_hosts_line(r.address, r.ssh_port, keys.host_key_pub))
+    return {"router_host": r.address, "ssh_port": r.ssh_port, "ssh_user": "root" if ssh == "sshd" else "admin",
+            "ssh_key_file": str(keys.client_key), "known_hosts_file": str(keys.known_hosts)}
+
+
+def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) -> GraphPlan:
+    """Plan the graph for ``scene`` (a derived scene mapping) and write scene, APS files and launch.yaml."""
+    from wiros.sim.scene import Scene
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run = out_dir / "run"
+    run.mkdir(exist_ok=True)
+    scene_path = run / "scene.yaml"
+    scene_path.write_text(yaml.safe_dump(scene, sort_keys=False))
+    sc = Scene.load(scene_path)
+    registry = run / "registry"
+    registry.mkdir(exist_ok=True)
+    for stale in registry.glob("*.json"):
+        stale.unlink()
+    ssh = ssh_mode(cfg.ssh)
+    robot_radio = sc.robots[0]
+    plans = []
+    for r in [*sc.aps, robot_radio]:
+        plans.append(RouterPlan(r.id, r.rx_id, r.mac, r.array.name, r is robot_radio, free_port(r.rx_id),
+                                free_port("127.0.0.1", socket.SOCK_DGRAM), run / f"router-{r.id}", r.channel))
+    robot, aps = plans[-1], plans[:-1]
+    kidnap = None
+    if cfg.kidnap_at_frac is not None:
+        kidnap = KidnapSpec(robot_radio.id, duration_s * cfg.kidnap_at_frac, cfg.kidnap_shift_s)
+    nodes, missing = {}, {}
+    for key in ("bearing", "slam", "localizer", "iot"):
+        want = bool(cfg.nodes.get(key, True))
+        have = module_available(NODE_MODULES[key])
+        nodes[key] = want and have
+        if not want:
+            missing[key] = "disabled in the demo config"
+        elif not have:
+            missing[key] = f"module {NODE_MODULES[key]} is not installed yet"
+    if nodes.get("iot") and not sc.devices:
+        nodes["iot"] = False
+        missing["iot"] = f"scene {sc.name} has no IoT devices"
+    plan = GraphPlan(scene_path, registry, ssh, robot, aps, [{"id": d.id, "mac": d.mac} for d in sc.devices],
+                     kidnap, nodes, missing)
+
+    aps_doc = {"aps": [{"id": a.radio, "rx_id": a.address, "mac": a.mac, "array": a.array,
+                        "position": [float(r.pose[0]), float(r.pose[1])], "yaw_deg": float(r.pose[2])}
+                       for a, r in zip(aps, sc.aps)]}
+    (run / "aps_known.yaml").write_text(yaml.safe_dump(aps_doc, sort_keys=False))
+    unknown = {"aps": [{k: v for k, v in e.items() if k not in ("position", "yaw_deg")} for e in aps_doc["aps"]]}
+    (run / "aps_unknown.yaml").write_text(yaml.safe_dump(unknown, sort_keys=False))
+
+    env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    kid_env = {KIDNAP_ENV: kidnap.to_env()} if kidnap else {}
+    procs: list[dict[str, Any]] = []
+    procs.append({"name": "sim_odom", "module": "wiros.demo.odom",
+                  "args": ["--scene", str(scene_path), "--seed", str(cfg.seed), "--robot", robot.radio,
+                           "--registry", str(registry)],
+                  "env": kid_env, "ready": {"log_line": "sim odometry of .* ready", "timeout_s": 60}})
+    if nodes["bearing"]:
+        for r in plan.routers:
+            params = {"array": r.array, "algorithm": cfg.algorithm, "publish_marker": False, **cfg.bearing_params}
+            procs.append({"name": f"bearing_{r.radio}", "node": {
+                "module": NODE_MODULES["bearing"], "namespace": f"/{r.radio}", "parameters": params,
+                "remappings": {"status": "bearing_status"}}, "ready": {"delay_s": 0.5, "timeout_s": 60}})
+    robot_topic = f"/{robot.radio}/bearing_estimate"
+    ap_topics = [f"/{a.radio}/bearing_estimate" for a in aps]
+    if nodes["slam"]:
+        params = {"node": {"aps_file": str(run / "aps_unknown.yaml"), "robot_id": robot.address,
+                           "robot_mac": robot.mac, "odom_topic": "/odom",
+                           "bearing_topics": [robot_topic, *ap_topics]}}
+        for k, v in cfg.slam_params.items():
+            params.setdefault(k.split(".")[0], {})
+            params[k.split(".")[0]][k.split(".", 1)[1]] = v
+        procs.append({"name": "slam", "node": {"module": NODE_MODULES["slam"], "parameters": params},
+                      "ready": {"log_line": "slam_node:", "timeout_s": 90}})
+    if nodes["localizer"]:
+        params = {"node": {"aps_file": str(run / "aps_known.yaml"), "robot_id": robot.mac,
+                           "bearing_topics": [f"/{a.radio}/bearing" for a in aps]}}
+        for k, v in cfg.localizer_params.items():
+            params.setdefault(k.split(".")[0], {})
+            params[k.split(".")[0]][k.split(".", 1)[1]] = v
+        procs.append({"name": "localizer", "node": {"module": NODE_MODULES["localizer"], "name": "localizer",
+                                                     "parameters": params}, "ready": {"delay_s": 0.5}})
+    if nodes["iot"]:
+        params = {"aps_file": str(run / "aps_known.yaml"), **cfg.iot_params}
+        procs.append({"name": "iot_mapper", "node": {"module": NODE_MODULES["iot"], "parameters": params},
+                      "ready": {"delay_s": 0.5}})
+    procs.append({"name": "clock", "module": "wiros.demo.clock",
+                  "args": ["--registry", str(registry), "--lead-s",
+                           str(cfg.start_lead_s + LEAD_PER_CSI_NODE_S * len(plan.routers))],
+                  "ready": {"log_line": "^epoch ", "timeout_s": 30}})
+    for r in plan.routers:
+        args = ["--id", r.radio, "--scene", str(scene_path), "--address", r.address,
+                "--udp-dest", f"127.0.0.1:{r.udp_port}", "--seed", str(cfg.seed), f"--{ssh}",
+                "--ssh-port", str(r.ssh_port), "--state-dir", str(r.state_dir), "--registry", str(registry),
+                "--source", "wiros.demo.source:make_source"]
+        procs.append({"name": f"router_{r.radio}", "module": "wiros.sim.router", "args": args, "env": kid_env,
+                      "ready": {"log_line": '"control"', "timeout_s": 60}})
+    for r in plan.routers:
+        params = {**_prepare_ssh(r, ssh), "udp_bind_address": "127.0.0.1", "udp_port": r.udp_port,
+                  "router_address": r.address, "channel": 36 if not r.is_robot else r.channel, "bw": cfg.bw_mhz,
+                  "nss_mask": cfg.nss_mask, "retry_attempts": 20, "retry_base_delay_s": 0.5, "retry_max_delay_s": 2.0,
+                  "ssh_connect_timeout_s": 5.0, "reconfigure_after_s": 15.0}
+        if r.is_robot:
+            params.update(cfg.robot_csi_params)
+        else:
+            params["mac_filter"] = robot.mac
+            params.update(cfg.csi_params)
+        procs.append({"name": f"csi_{r.radio}", "node": {"module": NODE_MODULES["csi"], "namespace": f"/{r.radio}",
+                                                          "parameters": params},
+                      "ready": {"log_line": "listening on UDP", "timeout_s": 90}})
+    plan.launch = {"name": f"wiros demo {cfg.scenario}", "env": env, "log_dir": str(run / "logs"),
+                   "stop": {"sigint_timeout_s": 6, "sigterm_timeout_s": 3}, "processes": procs}
+    (out_dir / "launch.yaml").write_text(
+        "# Generated by `wiros demo`; rerun the same graph with: wiros launch " + str(out_dir / "launch.yaml") + "\n"
+        + yaml.safe_dump(plan.launch, sort_keys=False))
+    return plan
+
+
+__all__ = ["GraphPlan", "NODE_MODULES", "RouterPlan", "build_graph", "module_available", "ssh_mode"]

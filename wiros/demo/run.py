@@ -1,0 +1,134 @@
+"""Run one demo: plan the graph, start it under the supervisor, record, stop cleanly, write the report."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from wiros.demo.clock import read_epoch
+from wiros.demo.graph import GraphPlan, build_graph
+from wiros.demo.recorder import Recorder
+from wiros.demo.scenario import DemoConfig, derive_scene
+
+
+@dataclass
+class DemoResult:
+    out_dir: Path
+    report: Path | None
+    summary: dict
+    leftover_pids: list[int]
+    failure: str | None
+
+
+def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: str | Path = "out",
+             quick: bool = False, config_path: str | Path | None = None, progress: bool = True,
+             verbose: bool = False) -> DemoResult:
+    """Run the demo of ``scenario``; returns where the report is and the summary numbers."""
+    from wiros.launch import Supervisor, forward_signals, parse_config
+
+    cfg = DemoConfig.load(scenario, config_path)
+    if duration_s is None:
+        duration_s = cfg.quick_duration_s if quick else cfg.duration_s
+    out_dir = Path(out) / scenario
+    if (out_dir / "run").exists():
+        shutil.rmtree(out_dir / "run")
+    scene = derive_scene(cfg, cfg.quick_max_aps if quick else cfg.max_aps)
+    plan = build_graph(cfg, scene, out_dir, duration_s)
+    launch = parse_config(plan.launch, str(out_dir / "launch.yaml"), config_dir=out_dir, run_dir=out_dir / "run")
+    print(f"wiros demo {scenario}: {len(plan.routers)} virtual routers ({plan.ssh} SSH), "
+          f"{len(launch.processes)} processes, {duration_s:g} s simulated; logs in {out_dir / 'run' / 'logs'}",
+          flush=True)
+    for key, why in plan.missing.items():
+        print(f"wiros demo: {key} node not in the graph: {why}", flush=True)
+    sup = Supervisor(launch, out_dir / "run", sink=sys.stdout if verbose else None)
+    os.environ.update(sup.ros_env)        # the recorder joins the graph with the same isolation as the children
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    rec = Recorder().start()
+    failure = None
+    t_wall0 = time.monotonic()
+    with forward_signals(sup):
+        try:
+            _start_with_progress(sup, progress)
+            epoch = read_epoch(plan.registry, timeout_s=5.0)
+            failure = _run_with_progress(sup, rec, epoch, duration_s, progress)
+        except Exception as exc:  # noqa: BLE001 - every failure ends in a clean stop and a report saying why
+            failure = f"{type(exc).__name__}: {exc}"
+        finally:
+            sup.stop()
+            rec.stop()
+    wall_s = time.monotonic() - t_wall0
+    if failure is None and sup.failure:
+        failure = sup.failure
+    epoch = read_epoch(plan.registry)
+    left = sup.leftover_pids()
+    from wiros.demo.report import analyse, print_summary, write_report
+    analysis = analyse(cfg, plan, rec, epoch, duration_s, out_dir, failure=failure, wall_s=wall_s,
+                       children=sup.children, recorder_error=rec.error)
+    report = write_report(analysis, out_dir)
+    print_summary(analysis)
+    print(f"wiros demo: report {report}" + (f"; leftover processes {left}" if left else "; no process left behind"))
+    (out_dir / "summary.json").write_text(json.dumps(analysis["summary"], indent=2, default=str))
+    return DemoResult(out_dir, report, analysis["summary"], left, failure)
+
+
+def _start_with_progress(sup, progress: bool) -> None:
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(sup.config.processes), desc="starting", unit="proc", leave=False)
+    orig = sup._emit
+
+    def emit(child, line):
+        orig(child, line)
+        if bar is not None and line == "ready\n":
+            bar.set_postfix_str(child.spec.name)
+            bar.update(1)
+    sup._emit = emit
+    try:
+        sup.start()
+    finally:
+        sup._emit = orig
+        if bar is not None:
+            bar.close()
+
+
+def _run_with_progress(sup, rec: Recorder, epoch: float | None, duration_s: float, progress: bool) -> str | None:
+    """Monitor until simulated time reaches ``duration_s`` (plus the frame timeout); returns a failure or None."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=round(duration_s, 1), desc="simulating", unit="sim s", bar_format="{l_bar}{bar}| "
+                   "{n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}] {postfix}")
+    start = epoch if epoch is not None else time.time()
+    deadline = time.monotonic() + max(30.0, 3 * duration_s + 30)
+    try:
+        while not sup.stop_requested:
+            msg = sup.poll()
+            if msg is not None:
+                sup.failure = msg
+                return msg
+            t_sim = time.time() - start
+            if bar is not None:
+                with rec.lock:
+                    n_csi = sum(rec.rec.csi_counts.values())
+                    n_b = sum(len(v) for v in rec.rec.bearings.values())
+                bar.n = round(min(max(t_sim, 0.0), duration_s), 1)
+                bar.set_postfix_str(f"csi {n_csi}, bearings {n_b}")
+                bar.refresh()
+            if t_sim >= duration_s + 0.5:
+                return None
+            if time.monotonic() > deadline:
+                return f"the run did not reach {duration_s} s of simulated time in time"
+            time.sleep(0.2)
+        return "stopped by a signal" if sup.stop_requested else None
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+__all__ = ["DemoResult", "run_demo"]
