@@ -5,9 +5,8 @@ The virtual router (the robot's receiver) runs the channel simulator; csi_node r
 follow the nearest AP along the corridor, in order, without flapping, with a median sensing downtime (last frame on
 the old channel to first frame on the new one, measured by the node and published on ``channel_switch``) < 500 ms.
 
-The SSH mode is a parameter: ``paramiko`` (in-process shell, like the native ``wl``/``nexutil`` tools of a real
-router) and ``sshd`` (a real sshd whose ForceCommand starts a Python interpreter per command: that start-up alone
-costs ~0.5-1 s here, so only the paramiko run is held to the 500 ms bound; the sshd run checks the sequence).
+The SSH mode is a parameter: ``paramiko`` (the in-process server) and ``sshd`` (a real OpenSSH sshd on loopback
+whose ForceCommand is a stdlib-only relay to the router process); both are held to the 500 ms bound.
 """
 
 from __future__ import annotations
@@ -94,5 +93,5 @@ def test_enterprise_corridor_switching_paramiko(virtual_router_factory, ros_proc
 
 def test_enterprise_corridor_switching_real_sshd(virtual_router_factory, ros_processes, tmp_path):
     switches = run_corridor(virtual_router_factory, ros_processes, tmp_path, "sshd")
-    median = check_corridor(switches, max_median_s=None)
+    median = check_corridor(switches, max_median_s=0.5)
     print(f"sshd: median switch downtime {median * 1000:.0f} ms")

@@ -3,7 +3,7 @@
 :class:`SshdServer` writes, in its own directory: a host key, a client key pair with its ``authorized_keys``,
 ``known_hosts`` (the host key, ``[127.0.0.x]:PORT`` form, for clients that verify host keys) and an ``sshd_config``
 that listens only on the router's address, allows only public-key login as root, and forces every session into
-``<this python> -m wiros.sim.shell --control SOCKET`` (the shell reads ``SSH_ORIGINAL_COMMAND``). sshd runs in
+``<this python> -S -I ssh_exec.py --control SOCKET``, which relays ``SSH_ORIGINAL_COMMAND`` to the router process. sshd runs in
 the foreground (``-D``) as a child of the router process; ``stop()`` ends it and its session processes.
 
 sshd needs its privilege-separation directory ``/run/sshd``; it is created if missing (root only). Without root or
@@ -132,7 +132,9 @@ class SshdServer:
                 "known_hosts": str(self.keys.known_hosts), "password": None}
 
     def _write_config(self) -> None:
-        force = " ".join(shlex.quote(a) for a in (self.python, "-m", "wiros.sim.shell", "--control",
+        # a stdlib-only forwarder run without site: ~15 ms per command instead of a full interpreter start-up
+        forwarder = str(Path(__file__).with_name("ssh_exec.py").resolve())
+        force = " ".join(shlex.quote(a) for a in (self.python, "-S", "-I", forwarder, "--control",
                                                   self.control_path))
         d = self.dir.resolve()
         self.config.write_text("\n".join([
@@ -157,6 +159,9 @@ class SshdServer:
             "PrintMotd no",
             "UseDNS no",
             "MaxStartups 64",
+            # bash sources ~/.bashrc for ssh commands only at shell level 1; the account's rc files are not the
+            # router's business and cost ~0.5 s per command on a pyenv host
+            "SetEnv SHLVL=1",
             "LogLevel ERROR",
             f"ForceCommand {force}",
             "",
