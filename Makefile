@@ -53,14 +53,11 @@ sshd:
 test: setup
 	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
 
-# For now: the CLI help, and the decode of the sample capture when the shared data is present.
+# The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/slam/report.html.
+# DEMO_ARGS, e.g. `make demo DEMO_ARGS="--quick"` or `DEMO_ARGS="kidnapped --duration 30"`.
+DEMO_ARGS ?=
 demo: setup
-	$(VENV)/bin/wiros --help
-	@if [ -f "$(DEMO_PCAP)" ]; then \
-	    mkdir -p out && set -x && $(VENV)/bin/wiros decode "$(DEMO_PCAP)" --out out/rtac86u_3core_20mhz_ch6.npz; \
-	else \
-	    echo "demo: $(DEMO_PCAP) not found (set WIROS_DATA); skipping the decode"; \
-	fi
+	$(VENV)/bin/wiros demo --out out $(DEMO_ARGS)
 
 clean-stamps:
 	rm -rf $(STAMPS)

@@ -1,0 +1,111 @@
+"""`wiros demo --quick` end to end (slow), and the demo's kidnap / scene derivation (fast, no ROS)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wiros.demo.scenario import DemoConfig, KidnapSpec, apply_kidnap, derive_scene
+
+WIROS = str(Path(sys.executable).parent / "wiros")
+
+
+def test_kidnap_teleports_truth_but_not_odometry(tmp_path):
+    import yaml
+    from wiros.sim import Scene, Simulator
+
+    cfg = DemoConfig.load("slam")
+    path = tmp_path / "scene.yaml"
+    path.write_text(yaml.safe_dump(derive_scene(cfg, 3)))
+    sim = Simulator(Scene.load(path), seed=1)
+    before = sim.trajectory("robot").pose_at(np.array([9.9, 10.5]))
+    apply_kidnap(sim, KidnapSpec("robot", 10.0, 60.0))
+    truth = sim.trajectory("robot").pose_at(np.array([9.9, 10.0, 10.5]))
+    assert np.allclose(truth[0], before[0], atol=1e-6)                  # untouched before the kidnap
+    jump = np.hypot(*(truth[2, :2] - truth[0, :2]))
+    assert jump > 20.0                                                  # teleported far away
+    odom = sim.odometry("robot").pose_at(np.array([9.9, 10.5]))
+    assert np.hypot(*(odom[1, :2] - odom[0, :2])) < 1.0                 # odometry keeps driving ~0.6 m
+    # the AP routers see the robot at its teleported position
+    g = sim.ground_truth("ap1", "robot", 10.5)
+    assert np.allclose(g.tx_pose[:2], truth[2, :2], atol=0.05)
+
+
+def test_derived_scene_keeps_the_load_small():
+    cfg = DemoConfig.load("slam")
+    sc = derive_scene(cfg, 3)
+    assert len(sc["aps"]) == 3 and all(a["bw_mhz"] == 20 and a["rate_hz"] == cfg.ap_rate_hz for a in sc["aps"])
+    assert sc["robots"][0]["rate_hz"] == cfg.robot_rate_hz and sc["impairments"]["chain_offsets"] is False
+
+
+def test_bad_demo_config_names_the_file(tmp_path):
+    from wiros.errors import WirosError
+    bad = tmp_path / "demo_x.yaml"
+    bad.write_text("bw_mhz: 20\nflux_capacitor: 1\n")
+    with pytest.raises(WirosError, match=r"demo_x.yaml: unknown key\(s\) flux_capacitor"):
+        DemoConfig.load("x", bad)
+
+
+def _pids_with(marker: str) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) != os.getpid():
+            try:
+                cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if marker in cmd:
+                out.append(int(entry))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+@pytest.mark.timeout(400)
+def test_quick_demo_end_to_end(tmp_path):
+    pytest.importorskip("rclpy")
+    pytest.importorskip("rf_msgs.msg", reason="rf_msgs is not built (make setup)")
+    out = tmp_path / "out"
+    r = subprocess.run([WIROS, "demo", "--quick", "--out", str(out), "--no-progress"], capture_output=True,
+                       text=True, timeout=360)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    d = out / "slam"
+    html = (d / "report.html").read_text()
+    from wiros.demo.report import SECTIONS
+    for sec in SECTIONS:
+        assert f'id="{sec}"' in html, sec
+    for img in re.findall(r'src="([^"]+)"', html):
+        assert (d / img).is_file() and (d / img).stat().st_size > 500, img
+    assert "floorplan.png" in html and "bearing_cdf.png" in html and "_profile_image.png" in html
+    s = json.loads((d / "summary.json").read_text())
+    assert s["failure"] is None
+    assert s["frames_published"] > 30 and s["frames_recorded"] > 0.8 * s["frames_published"], s
+    assert s["bearings_published"] > 10, s
+    assert all(code in (0, -2) for code in s["processes_exit_codes"].values()), s["processes_exit_codes"]
+    live = [v for k, v in s.items() if k.startswith("bearing_median_err_deg") and "live" in k]
+    assert live and all(math.isfinite(v) and 0 <= v < 30 for v in live), live
+    if "slam_ate_pre_kidnap_m" in s:
+        assert math.isfinite(s["slam_ate_pre_kidnap_m"]) and 0 <= s["slam_ate_pre_kidnap_m"] < 5.0
+    assert "SLAM ATE" in r.stdout and "no process left behind" in r.stdout
+    # nothing of the graph survives: no process mentions the run directory, every UDP/SSH port is free again
+    assert _pids_with(str(d / "run")) == []
+    import socket
+    import yaml
+    launch = yaml.safe_load((d / "launch.yaml").read_text())
+    for p in launch["processes"]:
+        if p["name"].startswith("router_"):
+            a = p["args"]
+            addr, ssh_port = a[a.index("--address") + 1], int(a[a.index("--ssh-port") + 1])
+            udp = int(a[a.index("--udp-dest") + 1].rsplit(":", 1)[1])
+            with socket.socket() as t:
+                t.bind((addr, ssh_port))
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
+                u.bind(("127.0.0.1", udp))
