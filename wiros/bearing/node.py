@@ -44,6 +44,7 @@ from visualization_msgs.msg import Marker
 from wiros.arrays import ArrayGeometry, load_array
 from wiros.bearing.algorithms import ALGORITHMS
 from wiros.bearing.algorithms.base import Grid
+from wiros.bearing.blas import limit_blas_threads
 from wiros.bearing.calibration import CalibrationStore
 from wiros.bearing.errors import BearingError
 from wiros.bearing.pipeline import DEFAULT_ALGORITHM, BearingPipeline
@@ -390,6 +391,7 @@ class BearingNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``bearing_node``; returns the exit status (2 for invalid parameters)."""
+    limit_blas_threads(1)
     rclpy.init(args=args)
     node = None
     status = 0

@@ -17,6 +17,8 @@ def register(sub) -> None:
     p.add_argument("--window", type=int, default=1, help="frames per transmitter window (static receivers: 10+)")
     p.add_argument("--tx-array", default=None, help="transmitter array (enables AoD for MIMO transmitters)")
     p.add_argument("--mac", action="append", default=[], help="only these transmitter MACs")
+    p.add_argument("--start-s", type=float, default=None, help="only frames from this capture time on (s)")
+    p.add_argument("--end-s", type=float, default=None, help="only frames up to this capture time (s)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=run)
 
@@ -30,6 +32,9 @@ def run(args: argparse.Namespace) -> int:
     from wiros.bearing import BearingPipeline, CalibrationStore, write_bearings_csv
     from wiros.csi.capture import iter_frames
 
+    from wiros.bearing.blas import limit_blas_threads
+
+    limit_blas_threads(1)                       # small matrices: BLAS threads only contend (see wiros.bearing.blas)
     array = load_array(args.array)
     store = CalibrationStore.from_paths(args.calibration) if args.calibration else None
     pipe = BearingPipeline(array, args.algo, store, rssi_threshold_dbm=args.rssi_threshold, window=args.window,
@@ -39,11 +44,15 @@ def run(args: argparse.Namespace) -> int:
     for frame in tqdm(iter_frames(args.capture), desc="bearings", unit="frame", disable=None):
         if macs and frame.txmac.lower() not in macs:
             continue
+        if (args.start_s is not None and frame.t < args.start_s) or (args.end_s is not None and frame.t > args.end_s):
+            continue
         b = pipe.process(frame)
         if b is not None:
             bearings.append(b)
     n = write_bearings_csv(args.out, bearings)
     print(f"{n} bearings from {pipe.n_in} frames -> {args.out}; drops: {dict(pipe.drops) or 'none'}")
-    if pipe.missing_calibrations:
+    if store is None:
+        print("warning: no calibration given (--calibration): bearings are uncalibrated", file=sys.stderr)
+    elif pipe.missing_calibrations:
         print(f"warning: no calibration for {sorted(pipe.missing_calibrations)} (uncalibrated)", file=sys.stderr)
     return 0

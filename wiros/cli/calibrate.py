@@ -23,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--method", default="closed_form", choices=("closed_form", "lm"))
     p.add_argument("--model", default="linear", choices=("linear", "per_subcarrier"))
     p.add_argument("--rssi-threshold", type=float, default=-65.0)
+    p.add_argument("--start-s", type=float, default=None, help="use frames from this capture time on (s)")
+    p.add_argument("--end-s", type=float, default=None, help="use frames up to this capture time (s); e.g. calibrate "
+                                                               "on the first part of a drive, evaluate on the rest")
     p.add_argument("--out", required=True)
     p.set_defaults(func=run)
 
@@ -56,10 +59,15 @@ def run(args: argparse.Namespace) -> int:
     from wiros.csi.capture import iter_frames
     from wiros.errors import WirosError
 
+    from wiros.bearing.blas import limit_blas_threads
+
+    limit_blas_threads(1)                       # small matrices: BLAS threads only contend (see wiros.bearing.blas)
     array = load_array(args.array)
     poses = read_poses_csv(args.poses)
+    lo = -np.inf if args.start_s is None else args.start_s
+    hi = np.inf if args.end_s is None else args.end_s
     frames = [f for f in tqdm(iter_frames(args.capture), desc="reading", unit="frame", disable=None)
-              if f.rssi_dbm is None or f.rssi_dbm >= args.rssi_threshold]
+              if (f.rssi_dbm is None or f.rssi_dbm >= args.rssi_threshold) and lo <= f.t <= hi]
     mac = (args.mac or (Counter(f.txmac for f in frames).most_common(1) or [("", 0)])[0][0]).lower()
     groups: dict = {}
     for f in frames:
