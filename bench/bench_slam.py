@@ -30,11 +30,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--laps", type=float, default=5.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--relin-threshold", type=float, default=None, help="override SlamConfig.relinearize_threshold")
+    ap.add_argument("--relin-skip", type=int, default=None, help="override SlamConfig.relinearize_skip")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
     run = make_run(args.seed, loops=args.laps)
     aps = [ApSpec(a.id, a.rx_id, a.mac, array_linear=a.array_linear) for a in run.aps]
-    be = SlamBackend(aps, run.robot_id, run.robot_mac, SlamConfig())
+    cfg = SlamConfig()
+    if args.relin_threshold is not None:
+        cfg.relinearize_threshold = args.relin_threshold
+    if args.relin_skip is not None:
+        cfg.relinearize_skip = args.relin_skip
+    be = SlamBackend(aps, run.robot_id, run.robot_mac, cfg)
     t0 = time.perf_counter()
     bi = 0
     for t, p in zip(run.odom.t, run.odom.poses):

@@ -66,8 +66,7 @@ def test_p2slam_claim_on_office_loop():
         ap_errs += ap_err
         print(f"seed {seed}: ATE {ate:.2f} m, odometry {ate_odom:.2f} m, ratio {ate_odom / ate:.1f}, "
               f"AP errors {np.round(ap_err, 2)}")
-    assert min(ratios) > 4.0
-    assert np.median(ratios) >= 6.0
+    assert min(ratios) >= 6.0                                    # every seed, not just on average
     assert np.median(ap_errs) < 0.5
 
 
@@ -165,3 +164,30 @@ def test_cli_end_to_end(tmp_path):
     rc = main(["slam", "--odom", str(tmp_path / "missing.csv"), "--bearings", str(tmp_path / "bearings.csv"),
                "--aps", str(tmp_path / "aps.yaml"), "--robot-id", "robot", "--out", str(tmp_path / "x.csv")])
     assert rc == 2
+
+
+def test_packaged_yaml_matches_the_dataclass_defaults():
+    """wiros/config/slam_node.yaml documents the defaults: it must not drift from SlamConfig."""
+    import dataclasses
+
+    from wiros_slam.config import load_config
+
+    cfg, node = load_config()
+    ref = SlamConfig()
+    for f in dataclasses.fields(SlamConfig):
+        a, b = getattr(cfg, f.name), getattr(ref, f.name)
+        if isinstance(b, float):
+            assert a == pytest.approx(b, rel=1e-4), f.name
+        else:
+            assert a == b, f.name
+    assert node["odom_topic"] and node["bearing_topics"]
+
+
+def test_heading_bias_is_estimated():
+    run = make_run(1)
+    be = _drive(run)
+    from wiros.sim.motion import OdometryNoise
+
+    true_bias = OdometryNoise().heading_bias_rad_per_m       # what make_run's odometry uses
+    assert true_bias > 0
+    assert be.heading_bias_rad_per_m() == pytest.approx(true_bias, abs=0.4 * true_bias)

@@ -36,6 +36,30 @@ from .apinit import init_ap_pose
 
 X = gtsam.symbol_shorthand.X
 A = gtsam.symbol_shorthand.A
+BIAS = gtsam.symbol_shorthand.B(0)     # odometry heading bias (rad per metre), a gtsam Vector of size 1
+
+
+class _BiasedOdometry:
+    """Error of a BetweenFactorPose2 whose yaw increment carries a constant per-metre heading bias ``b``:
+    ``e = Log(D(b)⁻¹ · x1⁻¹ x2)`` with ``D(b) = (dx, dy, dθ − b·dist)``. Jacobians are the between-factor ones at
+    small error (the odometry residuals are centimetres and milliradians)."""
+
+    def __init__(self, delta: gtsam.Pose2) -> None:
+        self.dx, self.dy, self.dth = delta.x(), delta.y(), delta.theta()
+        self.dist = float(np.hypot(self.dx, self.dy))
+
+    def __call__(self, this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        k1, k2, kb = this.keys()
+        x1, x2 = values.atPose2(k1), values.atPose2(k2)
+        b = float(values.atVector(kb)[0])
+        z = x1.between(x2)
+        d = gtsam.Pose2(self.dx, self.dy, self.dth - b * self.dist)
+        e = gtsam.Pose2.Logmap(d.between(z))
+        if H is not None:
+            H[0] = -z.inverse().AdjointMap()
+            H[1] = np.eye(3)
+            H[2] = np.array([[0.0], [0.0], [self.dist]])
+        return e
 
 
 class BearingLike(Protocol):
@@ -57,8 +81,8 @@ class SlamConfig:
     kf_angle_rad: float = np.deg2rad(20.0)
     kf_dt_s: float = 2.0
     odom_sigma_xy_per_m: float = 0.05
-    odom_sigma_yaw_per_rad: float = 0.05
-    odom_sigma_yaw_per_m: float = 0.02
+    odom_sigma_yaw_per_rad: float = 0.02
+    odom_sigma_yaw_per_m: float = 0.005
     odom_sigma_min_xy_m: float = 0.005
     odom_sigma_min_yaw_rad: float = 0.002
     origin_sigma_xy_m: float = 1e-3
@@ -82,8 +106,10 @@ class SlamConfig:
     ap_prior_sigma_yaw_rad: float = np.deg2rad(10.0)
     robot_mount: ArrayMount = CENTRED     # robot array on the base: yaw offset + lever arm
     robot_array_linear: bool = False
-    relinearize_threshold: float = 0.01
-    relinearize_skip: int = 1
+    estimate_heading_bias: bool = True   # estimate a constant odometry heading bias (rad/m) jointly
+    heading_bias_prior_rad_per_m: float = 0.005
+    relinearize_threshold: float = 0.02
+    relinearize_skip: int = 5
     extra_updates_on_init: int = 3
     cov_refresh_keyframes: int = 10
 
@@ -160,6 +186,7 @@ class SlamBackend:
         self._pending: list[tuple[float, int, BearingLike]] = []
         self._seq = 0
         self._rob_cov = np.diag([1e-6, 1e-6, 1e-6])
+        self._bias = 0.0
         self.update_times_s: list[float] = []
         self.stats: dict[str, int] = {k: 0 for k in (
             "bearings_in", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
@@ -248,6 +275,10 @@ class SlamBackend:
             raise ParameterError("no odometry yet")
         return self._odom_t[-1], self.map_to_odom().compose(self._odom_pose[-1]), self._rob_cov.copy()
 
+    def heading_bias_rad_per_m(self) -> float:
+        """The estimated odometry heading bias (0 when not estimated)."""
+        return self._bias
+
     def ap_estimates(self) -> dict[str, tuple[np.ndarray, float, np.ndarray]]:
         """Initialised APs: id -> (xy_m, yaw_rad, 3x3 covariance of x, y, yaw)."""
         out = {}
@@ -265,14 +296,22 @@ class SlamBackend:
             est = odom
             self._graph.add(gtsam.PriorFactorPose2(X(0), odom, gtsam.noiseModel.Diagonal.Sigmas(np.array(
                 [self.cfg.origin_sigma_xy_m, self.cfg.origin_sigma_xy_m, self.cfg.origin_sigma_yaw_rad]))))
+            if self.cfg.estimate_heading_bias:
+                self._values.insert(BIAS, np.zeros(1))
+                self._graph.add(gtsam.PriorFactorVector(BIAS, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(
+                    1, self.cfg.heading_bias_prior_rad_per_m)))
         else:
             d = self._kf_odom[-1].between(odom)
             dist = float(np.hypot(d.x(), d.y()))
             s_xy = max(self.cfg.odom_sigma_min_xy_m, self.cfg.odom_sigma_xy_per_m * dist)
             s_yaw = max(self.cfg.odom_sigma_min_yaw_rad,
                         self.cfg.odom_sigma_yaw_per_rad * abs(d.theta()) + self.cfg.odom_sigma_yaw_per_m * dist)
-            self._graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), d,
-                                                     gtsam.noiseModel.Diagonal.Sigmas(np.array([s_xy, s_xy, s_yaw]))))
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_xy, s_xy, s_yaw]))
+            if self.cfg.estimate_heading_bias:
+                self._graph.add(gtsam.CustomFactor(noise, [X(k - 1), X(k), BIAS], _BiasedOdometry(d)))
+                d = gtsam.Pose2(d.x(), d.y(), d.theta() - self._bias * dist)
+            else:
+                self._graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), d, noise))
             est = self._kf_est[-1].compose(d)
         self._values.insert(X(k), est)
         self.kf_t.append(t)
@@ -478,6 +517,8 @@ class SlamBackend:
         self._values = gtsam.Values()
         k = len(self.kf_t) - 1
         self._kf_est[k] = self.isam.calculateEstimatePose2(X(k))
+        if self.cfg.estimate_heading_bias:
+            self._bias = float(self.isam.calculateEstimateVector(BIAS)[0])
         for s in self.aps:
             if s.initialised:
                 p = self.isam.calculateEstimatePose2(A(s.index))

@@ -7,8 +7,8 @@ slam:
   kf_angle_deg: 20.0             # ... or this rotation ...
   kf_dt_s: 2.0                   # ... or this time
   odom_sigma_xy_per_m: 0.05      # odometry noise: xy sigma = this x distance of the increment
-  odom_sigma_yaw_per_rad: 0.05   # yaw sigma = this x |turn| ...
-  odom_sigma_yaw_per_m: 0.02     # ... + this x distance (heading drift of wheel odometry)
+  odom_sigma_yaw_per_rad: 0.02   # yaw sigma = this x |turn| ...
+  odom_sigma_yaw_per_m: 0.005    # ... + this x distance (random heading noise; the systematic part is the bias below)
   odom_sigma_min_xy_m: 0.005
   odom_sigma_min_yaw_rad: 0.002
   origin_sigma_xy_m: 0.001       # gauge: prior on the first keyframe at the first odometry pose (map = odom at start)
@@ -32,8 +32,10 @@ slam:
   ap_prior_sigma_yaw_deg: 10.0
   robot_mount: {yaw_offset_deg: 0.0, lever_arm_m: [0.0, 0.0]}   # robot array on base_link
   robot_array_linear: false      # the robot's array is a y-axis linear array (mirror twins resolved by prediction)
-  relinearize_threshold: 0.01    # ISAM2Params (the defaults leave residual error: anchors.md §4)
-  relinearize_skip: 1
+  estimate_heading_bias: true    # estimate a constant odometry heading bias (rad per metre: wheel-radius mismatch)
+  heading_bias_prior_rad_per_m: 0.005   # prior sigma of that bias
+  relinearize_threshold: 0.02    # ISAM2Params: relinearise a variable whose delta exceeds this (rad / m)
+  relinearize_skip: 5            # ... checked every this many updates (1/0.01 is ~10x slower at 2,000 keyframes)
   extra_updates_on_init: 3       # extra iSAM2 iterations after an AP enters the graph
   cov_refresh_keyframes: 10      # marginal covariances for gating are refreshed every this many keyframes
 node:
