@@ -238,13 +238,22 @@ def levenberg_marquardt(u0: np.ndarray, c0: np.ndarray, max_iter: int = 200, lam
 
 def _fit_linear(corr: np.ndarray, k: np.ndarray, weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per chain, relative to chain 0: phase φ_m and slope per subcarrier s_m of ``corr·conj(corr[:,0])``.
-    The slope from the adjacent-subcarrier lag product (no unwrapping), then the phase from the de-sloped mean."""
+    A coarse slope from the adjacent-subcarrier lag product (no unwrapping needed), then a least-squares line through
+    the (now small, unwrapped) residual phase: the lag product alone telescopes to the band edges and is ~10x noisier."""
     rel = corr * np.conj(corr[:, :1])
     adj = np.flatnonzero(np.diff(k) == 1)
-    slope = np.angle(np.sum(np.conj(rel[adj]) * rel[adj + 1], axis=0))          # rad per subcarrier
-    deslope = rel * np.exp(-1j * np.outer(k, slope))
-    phase = np.angle(np.sum(deslope, axis=0))
-    return phase, slope
+    coarse = np.angle(np.sum(np.conj(rel[adj]) * rel[adj + 1], axis=0))          # rad per subcarrier
+    deslope = rel * np.exp(-1j * np.outer(k, coarse))
+    phase0 = np.angle(np.sum(deslope, axis=0))
+    resid = np.angle(deslope * np.exp(-1j * phase0)[None, :])                    # (K, M), small
+    kc = k - k.mean()
+    fine = (kc @ resid) / float(kc @ kc)
+    offset = resid.mean(axis=0) - fine * k.mean()
+    return wrap_phase(phase0 + offset), coarse + fine
+
+
+def wrap_phase(x: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * np.asarray(x)))
 
 
 @dataclass
