@@ -317,9 +317,14 @@ class CsiNode(Node):
     # --- router operations (all on the worker thread) ----------------------------------------------------------
     def _on_router_state(self, state: str, message: str) -> None:
         self._router_state, self._router_message = state, message
+        # rclpy pins one severity per logging call site: one call per severity, on separate lines
         log = self.get_logger()
-        (log.error if state == "error" else log.warning if state == "reconnecting" else log.info)(
-            f"router: {message}")
+        if state == "error":
+            log.error(f"router: {message}")
+        elif state == "reconnecting":
+            log.warning(f"router: {message}")
+        else:
+            log.info(f"router: {message}")
 
     def _configure_router(self, client: RouterClient, cap: _Capture) -> None:
         c = self.cfg
