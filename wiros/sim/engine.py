@@ -10,7 +10,12 @@ antenna n (no spatial mapping); a transmitter sends ``min(n_antennas, nss)`` str
 gives identical output, and successive windows tile without gaps or repeats, so the virtual router can stream.
 
 Poses: a radio's *array* pose is its scene pose (static radios) or its robot's trajectory pose plus
-``mount_yaw_deg``. Geometry (traced paths) is cached per (tx, rx, channel) for static pairs.
+``mount_yaw_deg``. Geometry (traced paths) and the clean channel are cached for static pairs.
+
+Speed: :meth:`Simulator.frames` and :meth:`Simulator.datagrams` generate all frames of one (transmitter, receiver)
+link in a window together, in vectorised passes of up to ``BATCH_FRAMES``: poses and ray tracing for all frame
+times at once, one batched channel synthesis, impairments over the batch and one packer call for all datagrams.
+Every frame still has its own seeded generator, so a frame does not depend on the window it is generated in.
 """
 
 from __future__ import annotations
@@ -24,11 +29,11 @@ import numpy as np
 from wiros.convention import local_bearing
 from wiros.csi.channels import centre_channel, encode_chanspec, subcarrier_frequencies_hz, validate_channel
 from wiros.errors import ParameterError
-from wiros.sim.channel import PathArrays, channel_matrix
-from wiros.sim.encoding import DATAGRAM_SPACING_S, frame_payloads, mask_bits
+from wiros.sim.channel import PathArrays, PathBatch, channel_chains
+from wiros.sim.encoding import DATAGRAM_SPACING_S, encode_frames, mask_bits
 from wiros.sim.impairments import ChainOffsets, ImpairmentConfig, Impairments, noise_power_mw
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, trajectory_from_spec
-from wiros.sim.multipath import to_path_arrays, trace
+from wiros.sim.multipath import TracePlan, to_path_batch
 from wiros.sim.scene import Radio, Scene
 
 DEFAULT_DURATION_S = 600.0
@@ -49,7 +54,11 @@ def _freqs(centre: int, bw_mhz: int) -> np.ndarray:
     f = subcarrier_frequencies_hz(centre, bw_mhz)
     f.setflags(write=False)
     return f
+
+
 MAX_FRAMES_PER_CALL = 200_000
+BATCH_FRAMES = 16            # frames of one link generated per vectorised pass (bounds the temporaries)
+CHANNEL_CACHE_SIZE = 256     # clean channels of static links kept
 
 
 @dataclass
@@ -145,6 +154,9 @@ class Simulator:
             rng = np.random.default_rng([self.seed, 7, i])
             self._trajectories[r.id] = trajectory_from_spec(r.trajectory or {"type": "static"}, self.duration_s, rng)
         self._path_cache: dict[tuple, PathArrays] = {}
+        self._channel_cache: dict[tuple, np.ndarray] = {}
+        self._plan: TracePlan | None = None
+        self._tx_offsets: dict[tuple[str, float], float] = {}
 
     # radios and poses ------------------------------------------------------------------------------------------
     def radio(self, key: str) -> Radio:
@@ -231,18 +243,42 @@ class Simulator:
         return self.impairments.chain_offsets(r.id, channel, bw_mhz, r.n_antennas)
 
     # geometry --------------------------------------------------------------------------------------------------
+    def _carrier_hz(self, tr: Radio) -> float:
+        _, ch, bw, _ = self._tx[tr.id]
+        return float(_freqs(_centre(ch, bw), bw)[nfft_half(bw)])
+
+    def _poses(self, r: Radio, t: np.ndarray) -> np.ndarray:
+        """Array poses (F, 3) of a radio at times ``t`` (F,) (the vectorised :meth:`pose`)."""
+        if r.is_mobile:
+            p = self._trajectories[r.id].pose_at(t)
+            p[:, 2] = p[:, 2] + math.radians(r.mount_yaw_deg)
+            return p
+        return np.broadcast_to(np.array([r.pose[0], r.pose[1], math.radians(r.pose[2])]), (len(t), 3))
+
+    def _trace(self, tx_xy: np.ndarray, rx_xy: np.ndarray):
+        if self._plan is None or self._plan.max_order != self.max_order:
+            self._plan = TracePlan(self._segs, self.max_order)
+        return self._plan.trace(tx_xy, rx_xy)
+
+    def _path_batch(self, tr: Radio, rr: Radio, t: np.ndarray) -> PathBatch:
+        """Paths of the link at every time of ``t`` (one shared row for a static link, traced once and cached)."""
+        if not (tr.is_mobile or rr.is_mobile):
+            return PathBatch.from_arrays(self.paths(tr.id, rr.id, float(t[0])))
+        tp, rp = self._poses(tr, t), self._poses(rr, t)
+        traced = self._trace(tp[:, :2], rp[:, :2])
+        return to_path_batch(traced, tp[:, 2], rp[:, 2], self._carrier_hz(tr))
+
     def paths(self, tx: str, rx: str, t: float) -> PathArrays:
         """Propagation paths from ``tx`` to ``rx`` at time t (AoA in rx array frame, AoD in tx array frame)."""
         tr, rr = self.radio(tx), self.radio(rx)
-        _, ch, bw, _ = self._tx[tr.id]
-        carrier = float(_freqs(_centre(ch, bw), bw)[nfft_half(bw)])
+        carrier = self._carrier_hz(tr)
         static = not (tr.is_mobile or rr.is_mobile)
         key = (tr.id, rr.id, carrier)
         if static and key in self._path_cache:
             return self._path_cache[key]
         tp, rp = self.pose(tr.id, t), self.pose(rr.id, t)
-        traced = trace(tp[:2], rp[:2], self._segs, self.max_order)
-        pa = to_path_arrays(traced, float(tp[2]), float(rp[2]), carrier)
+        traced = self._trace(tp[None, :2], rp[None, :2])
+        pa = to_path_batch(traced, float(tp[2]), float(rp[2]), carrier).frame(0)
         if static:
             self._path_cache[key] = pa
         return pa
@@ -258,23 +294,33 @@ class Simulator:
 
     # transmissions and frames ----------------------------------------------------------------------------------
     def _tx_offset(self, radio_id: str, rate: float) -> float:
-        rng = np.random.default_rng([self.seed, 13, sum(map(ord, radio_id)), len(radio_id)])
-        return float(rng.uniform(0.0, 1.0 / rate))
+        got = self._tx_offsets.get((radio_id, rate))
+        if got is None:
+            rng = np.random.default_rng([self.seed, 13, sum(map(ord, radio_id)), len(radio_id)])
+            got = self._tx_offsets[(radio_id, rate)] = float(rng.uniform(0.0, 1.0 / rate))
+        return got
+
+    def _schedule(self, radio_id: str, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """Times ``t_i = t_0 + i / rate`` and sequence-control fields of a radio's transmissions in [t0, t1)."""
+        rate = self._tx[radio_id][0]
+        if rate <= 0:
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
+        off = self._tx_offset(radio_id, rate)
+        i0 = max(0, math.ceil((t0 - off) * rate - 1e-9))
+        i1 = math.ceil((t1 - off) * rate - 1e-9)
+        if i1 - i0 > MAX_FRAMES_PER_CALL:
+            raise ParameterError(f"window [{t0}, {t1}) holds {i1 - i0} frames of {radio_id}; ask for shorter windows")
+        i = np.arange(i0, max(i0, i1), dtype=np.int64)
+        return off + i / rate, (i % 4096) << 4
 
     def transmissions(self, t0: float, t1: float) -> list[tuple[float, str, int]]:
         """Every transmission ``(t, radio_id, seq)`` with ``t0 <= t < t1``, time-ordered."""
         if not t1 >= t0:
             raise ParameterError(f"bad window [{t0}, {t1})")
         out = []
-        for rid, (rate, _, _, _) in self._tx.items():
-            if rate <= 0:
-                continue
-            off = self._tx_offset(rid, rate)
-            i0 = max(0, math.ceil((t0 - off) * rate - 1e-9))
-            i1 = math.ceil((t1 - off) * rate - 1e-9)
-            if i1 - i0 > MAX_FRAMES_PER_CALL:
-                raise ParameterError(f"window [{t0}, {t1}) holds {i1 - i0} frames of {rid}; ask for shorter windows")
-            out.extend((off + i / rate, rid, (i % 4096) << 4) for i in range(i0, i1))
+        for rid in self._tx:
+            t, seq = self._schedule(rid, t0, t1)
+            out.extend(zip(t.tolist(), [rid] * len(t), seq.tolist()))
         out.sort(key=lambda x: (x[0], x[1]))
         return out
 
@@ -291,47 +337,111 @@ class Simulator:
             return any(tr.mac[:5] == m[:5] for m in tun.mac_filter)
         return True
 
+    def _clean_channels(self, tr: Radio, rr: Radio, t: np.ndarray, tun: Tuning, n_streams: int) -> np.ndarray:
+        """Clean chain-major ``H`` (F, n_rx, n_streams, nfft) of a link at times ``t``; (1, ...) for a static link
+        (cached)."""
+        key = None
+        if not (tr.is_mobile or rr.is_mobile):
+            key = (tr.id, rr.id, self._carrier_hz(tr), tun.centre_channel, tun.bw_mhz, n_streams)
+            got = self._channel_cache.get(key)
+            if got is not None:
+                return got
+        h = channel_chains(self._path_batch(tr, rr, t), rr.array.positions_m, tr.array.positions_m[:n_streams],
+                           _freqs(tun.centre_channel, tun.bw_mhz))
+        if key is not None:
+            if len(self._channel_cache) >= CHANNEL_CACHE_SIZE:
+                self._channel_cache.clear()
+            h.setflags(write=False)
+            self._channel_cache[key] = h
+        return h
+
+    def _link_frames(self, rr: Radio, tr: Radio, t: np.ndarray, seq: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Impaired chain-major CSI (F, n_rx, n_streams, nfft), RSSI (F,) and PHY-status bytes (F, 12) or None of the frames
+        ``receiver`` records of ``transmitter``'s transmissions at times ``t`` with sequence fields ``seq``."""
+        tun = self.tuning(rr.id)
+        _, tx_ch, _, n_streams = self._tx[tr.id]
+        cc, bw = tun.centre_channel, tun.bw_mhz
+        h_clean = self._clean_channels(tr, rr, t, tun, n_streams)
+        imp = self.impairments
+        rngs = [imp.frame_rng(rr.id, tr.id, s, round(ti * 1e6)) for ti, s in zip(t.tolist(), seq.tolist())]
+        draws = imp.draw_frames(rngs, (h_clean.shape[3], rr.n_antennas, n_streams))
+        rx_off = imp.chain_offsets(rr.id, tun.channel, bw, rr.n_antennas)
+        tx_off = imp.chain_offsets(tr.id, tx_ch, bw, tr.n_antennas) if tr.n_antennas > 1 else None
+        h, p_mw = imp.apply_batch(h_clean, tx_power_dbm=tr.tx_power_dbm, noise_figure_db=rr.noise_figure_db,
+                                  rx_offsets=rx_off, tx_offsets=tx_off, centre_channel=cc, bw_mhz=bw, t=t,
+                                  draws=draws)
+        rssi = imp.rssi_from_draws(p_mw, draws.rssi_z)
+        status = None
+        if self.config.phy_status:
+            status = imp.phy_status_from_draws(draws.phy_status, rssi)
+            imp.overwrite_phy_status_batch(h, bw, status)
+        return h, rssi, status
+
+    def _heard_batches(self, receiver: str, t0: float, t1: float):
+        """``(transmitter, t, seq, csi, rssi, status)`` chunks of every heard transmitter in [t0, t1)."""
+        if not t1 >= t0:
+            raise ParameterError(f"bad window [{t0}, {t1})")
+        rr = self.radio(receiver)
+        for rid in self._tx:
+            if not self.hears(rr.id, rid):
+                continue
+            tr = self._radios[rid]
+            t, seq = self._schedule(rid, t0, t1)
+            for s in range(0, len(t), BATCH_FRAMES):
+                tc, sc = t[s:s + BATCH_FRAMES], seq[s:s + BATCH_FRAMES]
+                yield (tr, tc, sc) + self._link_frames(rr, tr, tc, sc)
+
     def frame(self, receiver: str, transmitter: str, t: float, seq: int = 0) -> SimFrame:
         """The frame ``receiver`` records of one transmission of ``transmitter`` at time t (no tuning check)."""
         rr, tr = self.radio(receiver), self.radio(transmitter)
+        h, rssi, status = self._link_frames(rr, tr, np.array([float(t)]), np.array([int(seq)]))
         tun = self.tuning(rr.id)
-        _, _, _, n_streams = self._tx[tr.id]
-        cc, bw = tun.centre_channel, tun.bw_mhz
-        pa = self.paths(tr.id, rr.id, t)
-        h = channel_matrix(pa, rr.array.positions_m, tr.array.positions_m[:n_streams],
-                           _freqs(cc, bw))
-        rng = self.impairments.frame_rng(rr.id, tr.id, seq, round(t * 1e6))
-        rx_off = self.impairments.chain_offsets(rr.id, tun.channel, bw, rr.n_antennas)
-        tx_off = (self.impairments.chain_offsets(tr.id, self._tx[tr.id][1], bw, tr.n_antennas)
-                  if tr.n_antennas > 1 else None)
-        h_imp, p_mw = self.impairments.apply(h, tx_power_dbm=tr.tx_power_dbm, noise_figure_db=rr.noise_figure_db,
-                                             rx_offsets=rx_off, tx_offsets=tx_off, centre_channel=cc, bw_mhz=bw,
-                                             t=t, rng=rng)
-        rssi = self.impairments.rssi_dbm(p_mw, rng)
-        status = None
-        if self.config.phy_status:
-            status = self.impairments.phy_status_bytes(rng, rssi)
-            self.impairments.overwrite_phy_status(h_imp, bw, status)
-        return SimFrame(float(t), rr.rx_id or rr.id, tr.id, tr.mac, h_imp, rssi, int(seq), cc, bw, tun.chanspec,
-                        status)
+        csi = np.ascontiguousarray(h[0].transpose(2, 0, 1))
+        return SimFrame(float(t), rr.rx_id or rr.id, tr.id, tr.mac, csi, int(rssi[0]), int(seq), tun.centre_channel,
+                        tun.bw_mhz, tun.chanspec, None if status is None else status[0].tobytes())
 
     def frames(self, receiver: str, t0: float, t1: float) -> list[SimFrame]:
-        """Every frame ``receiver`` hears with ``t0 <= t < t1`` in its current tuning, time-ordered."""
+        """Every frame ``receiver`` hears with ``t0 <= t < t1`` in its current tuning, time-ordered.
+
+        All frames of one transmitter are generated together (see :meth:`_link_frames`); each frame's ``csi`` is a
+        (contiguous) view into its batch."""
         rr = self.radio(receiver)
-        heard = {rid for rid in self._tx if self.hears(rr.id, rid)}
-        return [self.frame(rr.id, rid, t, seq) for t, rid, seq in self.transmissions(t0, t1) if rid in heard]
+        tun = self.tuning(rr.id)
+        rx_name = rr.rx_id or rr.id
+        out: list[SimFrame] = []
+        n_tx = 0
+        for tr, t, seq, h, rssi, status in self._heard_batches(rr.id, t0, t1):
+            n_tx += 1
+            h = np.ascontiguousarray(h.transpose(0, 3, 1, 2))                     # (F, nfft, n_rx, n_streams)
+            st = [None] * len(t) if status is None else [row.tobytes() for row in status]
+            out.extend(SimFrame(ti, rx_name, tr.id, tr.mac, h[i], ri, si, tun.centre_channel, tun.bw_mhz,
+                                tun.chanspec, st[i])
+                       for i, (ti, ri, si) in enumerate(zip(t.tolist(), rssi.tolist(), seq.tolist())))
+        if n_tx > 1:
+            out.sort(key=lambda f: (f.t, f.tx_id))
+        return out
 
     def datagrams(self, receiver: str, t0: float, t1: float) -> list[tuple[float, bytes]]:
-        """Nexmon payloads ``(t, payload)`` that ``receiver``'s router emits for frames in ``[t0, t1)``."""
+        """Nexmon payloads ``(t, payload)`` that ``receiver``'s router emits for frames in ``[t0, t1)``: the frames
+        in time order, each as its (core, stream) datagrams ``DATAGRAM_SPACING_S`` apart."""
         tun = self.tuning(receiver)
         cores, streams = mask_bits(tun.core_mask), mask_bits(tun.nss_mask)
-        out: list[tuple[float, bytes]] = []
-        for f in self.frames(receiver, t0, t1):
-            for i, (_, _, payload) in enumerate(frame_payloads(f.csi, mac=f.tx_mac, seq=f.seq, chanspec=f.chanspec,
-                                                               rssi_dbm=f.rssi_dbm, phy_status=f.phy_status,
-                                                               cores=cores, streams=streams)):
-                out.append((f.t + i * DATAGRAM_SPACING_S, payload))
-        return out
+        per_frame: list[tuple[float, str, list[tuple[float, bytes]]]] = []
+        n_tx = 0
+        for tr, t, seq, h, rssi, status in self._heard_batches(receiver, t0, t1):
+            n_tx += 1
+            payloads = encode_frames(h, mac=tr.mac, seq=seq, chanspec=tun.chanspec, rssi_dbm=rssi,
+                                     phy_status=status, cores=cores, streams=streams)
+            nd = len(payloads) // len(t) if len(t) else 0
+            if nd == 0:
+                continue
+            times = (t[:, None] + np.arange(nd) * DATAGRAM_SPACING_S).tolist()
+            per_frame.extend((ti[0], tr.id, list(zip(ti, payloads[i * nd:(i + 1) * nd])))
+                             for i, ti in enumerate(times))
+        if n_tx > 1:
+            per_frame.sort(key=lambda x: (x[0], x[1]))
+        return [d for _, _, group in per_frame for d in group]
 
     def scan(self, receiver: str, t: float = 0.0) -> list[ScanResult]:
         """Access points ``receiver`` can see, strongest first (RSSI from the traced channel, 20 MHz beacons)."""

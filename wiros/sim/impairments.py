@@ -31,6 +31,8 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass, fields, replace
+from functools import lru_cache
+from typing import Iterable
 
 import numpy as np
 
@@ -87,14 +89,54 @@ class ChainOffsets:
     delay_s: np.ndarray
     drift_rad_s: np.ndarray
 
-    def factor(self, freqs_hz: np.ndarray, t: float = 0.0) -> np.ndarray:
-        """Unit-modulus factors (K, n_chains) at absolute frequencies ``freqs_hz``."""
+    def factor(self, freqs_hz: np.ndarray, t: float | np.ndarray = 0.0) -> np.ndarray:
+        """Unit-modulus factors (K, n_chains) at absolute frequencies ``freqs_hz``; (F, K, n_chains) for times
+        ``t`` of shape (F,)."""
         f = np.asarray(freqs_hz, dtype=float)[:, None]
-        return np.exp(1j * (self.phase_rad + self.drift_rad_s * t)[None, :] - 2j * np.pi * f * self.delay_s[None, :])
+        tt = np.asarray(t, dtype=float)[..., None, None]                       # (F, 1, 1) or (1, 1)
+        return np.exp(1j * (self.phase_rad + self.drift_rad_s * tt) - 2j * np.pi * f * self.delay_s[None, :])
 
     def to_dict(self) -> dict:
         return {"phase_rad": self.phase_rad.tolist(), "delay_s": self.delay_s.tolist(),
                 "drift_rad_s": self.drift_rad_s.tolist()}
+
+
+@dataclass
+class FrameDraws:
+    """The random numbers of F frames: sampling-time offset ``sto_s``, common phase ``phase_rad``, standard complex
+    ``noise`` (F, nfft, n_rx, n_tx; real and imaginary parts unit-variance normals), AGC jitter and RSSI reporting
+    normals ``agc_z``/``rssi_z``, and the 12 random ``phy_status`` bytes. Unused draws stay zero."""
+
+    sto_s: np.ndarray
+    phase_rad: np.ndarray
+    noise: np.ndarray
+    agc_z: np.ndarray
+    rssi_z: np.ndarray
+    phy_status: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, shape: tuple[int, ...]) -> "FrameDraws":
+        return cls(np.zeros(n), np.zeros(n), np.zeros((n,) + tuple(shape), dtype=complex), np.zeros(n), np.zeros(n),
+                   np.zeros((n, 12), dtype=np.uint8))
+
+
+@lru_cache(maxsize=None)
+def _layout_k(bw_mhz: int) -> np.ndarray:
+    return subcarrier_layout(bw_mhz).k
+
+
+@lru_cache(maxsize=None)
+def _rotation(bw_mhz: int) -> np.ndarray:
+    r = subband_rotation(bw_mhz)
+    r.setflags(write=False)
+    return r
+
+
+@lru_cache(maxsize=None)
+def _freqs(centre_channel: int, bw_mhz: int) -> np.ndarray:
+    f = subcarrier_frequencies_hz(centre_channel, bw_mhz)
+    f.setflags(write=False)
+    return f
 
 
 def _seed(*parts: object) -> int:
@@ -115,6 +157,7 @@ class Impairments:
         self._resets: dict[str, int] = {}
         self._offsets: dict[tuple, ChainOffsets] = {}
         self._nulls: dict[int, np.ndarray] = {}
+        self._factors: dict[tuple, tuple[ChainOffsets, np.ndarray]] = {}
 
     # per-chain offsets -----------------------------------------------------------------------------------------
     def reset(self, radio_id: str) -> None:
@@ -146,7 +189,7 @@ class Impairments:
     # per-frame -------------------------------------------------------------------------------------------------
     def frame_rng(self, *key: object) -> np.random.Generator:
         """The generator of one frame's random draws, keyed e.g. by (rx id, tx id, seq, t)."""
-        return np.random.default_rng(_seed(self.seed, "frame", *key))
+        return np.random.Generator(np.random.PCG64(_seed(self.seed, "frame", *key)))   # == default_rng(seed)
 
     def phy_status_bytes(self, rng: np.random.Generator, rssi_dbm: int) -> bytes:
         """12 plausible PhyRxStatus bytes (frame type, RSSI and gain fields; the rest random)."""
@@ -157,43 +200,126 @@ class Impairments:
 
     def rssi_dbm(self, rx_power_mw: float, rng: np.random.Generator) -> int:
         """Reported RSSI: received power in dBm (+ reporting noise), rounded and clipped to int8."""
-        p = 10 * math.log10(max(rx_power_mw, 1e-30))
+        z = rng.standard_normal() if self.config.rssi_sigma_db > 0 else 0.0
+        return int(self.rssi_from_draws(np.array([rx_power_mw]), np.array([z]))[0])
+
+    def rssi_from_draws(self, rx_power_mw: np.ndarray, rssi_z: np.ndarray) -> np.ndarray:
+        """:meth:`rssi_dbm` of many frames from their standard-normal reporting draws (int64 array)."""
+        p = 10 * np.log10(np.maximum(rx_power_mw, 1e-30))
         if self.config.rssi_sigma_db > 0:
-            p += self.config.rssi_sigma_db * rng.standard_normal()
-        return int(np.clip(round(p), -127, 0))
+            p = p + self.config.rssi_sigma_db * rssi_z
+        return np.clip(np.round(p), -127, 0).astype(np.int64)
+
+    def draw_frames(self, rngs: Iterable[np.random.Generator], shape: tuple[int, int, int]) -> FrameDraws:
+        """Every random number of a batch of frames, one generator per frame (see :func:`FrameDraws`).
+
+        Each generator is consumed in the order of the single-frame calls (:meth:`apply`, then :meth:`rssi_dbm`,
+        then :meth:`phy_status_bytes`), so a frame's draws do not depend on the batch it is generated in."""
+        rngs = list(rngs)
+        n, c = len(rngs), self.config
+        draws = FrameDraws.empty(n, shape)
+        noise = draws.noise.view(np.float64).reshape((n,) + shape + (2,)) if c.noise else None
+        for i, rng in enumerate(rngs):
+            self._draw_apply(rng, draws, i, noise)
+            if c.rssi_sigma_db > 0:
+                draws.rssi_z[i] = rng.standard_normal()
+            if c.phy_status:
+                draws.phy_status[i] = rng.integers(0, 256, 12, dtype=np.uint8)
+        return draws
+
+    def _draw_apply(self, rng: np.random.Generator, draws: FrameDraws, i: int, noise: np.ndarray | None) -> None:
+        c = self.config
+        if c.sto or c.common_phase:
+            draws.sto_s[i] = rng.uniform(0.0, c.sto_max_s) if c.sto else 0.0
+            draws.phase_rad[i] = rng.uniform(-np.pi, np.pi) if c.common_phase else 0.0
+        if noise is not None:
+            rng.standard_normal(out=noise[i])
+        if c.agc and c.agc_jitter_db > 0:
+            draws.agc_z[i] = rng.standard_normal()
 
     def apply(self, h_clean: np.ndarray, *, tx_power_dbm: float, noise_figure_db: float, rx_offsets: ChainOffsets,
               tx_offsets: ChainOffsets | None, centre_channel: int, bw_mhz: int, t: float,
               rng: np.random.Generator) -> tuple[np.ndarray, float]:
         """Impaired CSI and the received signal power in mW, for a clean ``h_clean`` (nfft, n_rx, n_tx)."""
+        draws = FrameDraws.empty(1, h_clean.shape)
+        noise = draws.noise.view(np.float64).reshape((1,) + h_clean.shape + (2,)) if self.config.noise else None
+        self._draw_apply(rng, draws, 0, noise)
+        h, p = self.apply_batch(np.transpose(h_clean, (1, 2, 0))[None], tx_power_dbm=tx_power_dbm,
+                                noise_figure_db=noise_figure_db, rx_offsets=rx_offsets, tx_offsets=tx_offsets,
+                                centre_channel=centre_channel, bw_mhz=bw_mhz, t=np.array([t]), draws=draws)
+        return np.ascontiguousarray(h[0].transpose(2, 0, 1)), float(p[0])
+
+    def apply_batch(self, h_clean: np.ndarray, *, tx_power_dbm: float, noise_figure_db: float,
+                    rx_offsets: ChainOffsets, tx_offsets: ChainOffsets | None, centre_channel: int, bw_mhz: int,
+                    t: np.ndarray, draws: FrameDraws) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`apply` for F frames of one link at times ``t`` (F,), in chain-major layout: ``h_clean`` is
+        (F, n_rx, n_tx, nfft), or (1, ...) when all frames share one clean channel; returns the impaired CSI
+        (F, n_rx, n_tx, nfft) and the received powers (F,). Consumes ``draws`` (its noise is scaled in place)."""
         c = self.config
-        nfft, n_rx, n_tx = h_clean.shape
-        h = h_clean * math.sqrt(10 ** (tx_power_dbm / 10))
-        rx_power_mw = float(np.mean(np.abs(h) ** 2))   # per (subcarrier, rx chain, stream)
-        freqs = subcarrier_frequencies_hz(centre_channel, bw_mhz)
+        n = len(t)
+        _, n_rx, n_tx, nfft = h_clean.shape
+        amp = math.sqrt(10 ** (tx_power_dbm / 10))
+        sq = np.ascontiguousarray(h_clean).view(np.float64).reshape(h_clean.shape[0], -1)
+        rx_power_mw = np.broadcast_to(amp * amp * np.einsum("ij,ij->i", sq, sq) / (nfft * n_rx * n_tx), (n,))
+        factor = amp                                   # transmit amplitude and per-chain offsets, (.., M, N, K)
         if c.chain_offsets:
-            h = h * rx_offsets.factor(freqs, t)[:, :n_rx, None]
+            rx_f = self._chain_factor(rx_offsets, centre_channel, bw_mhz, t)[..., :n_rx, :]
+            factor = factor * rx_f[..., :, None, :]
             if tx_offsets is not None:
-                h = h * tx_offsets.factor(freqs, t)[:, None, :n_tx]
+                tx_f = self._chain_factor(tx_offsets, centre_channel, bw_mhz, t)[..., :n_tx, :]
+                factor = factor * tx_f[..., None, :, :]
+        h = h_clean * factor                                                       # a new array
         if c.sto or c.common_phase:
-            k = subcarrier_layout(bw_mhz).k
-            tau = rng.uniform(0.0, c.sto_max_s) if c.sto else 0.0
-            phi = rng.uniform(-np.pi, np.pi) if c.common_phase else 0.0
-            h = h * np.exp(1j * phi - 2j * np.pi * SUBCARRIER_SPACING_HZ * tau * k)[:, None, None]
+            k = _layout_k(bw_mhz)
+            sto = np.exp(1j * draws.phase_rad[:, None] - 2j * np.pi * SUBCARRIER_SPACING_HZ * draws.sto_s[:, None] * k)
+            h = np.multiply(h, sto[:, None, None, :], out=h if h.shape[0] == n else None)
+        elif h.shape[0] != n:
+            h = np.repeat(h, n, axis=0)
         if c.zero_nulls:
-            h[self._null_index(bw_mhz)] = 0.0
+            h[..., self._null_index(bw_mhz)] = 0.0
         if c.noise:
             sigma2 = noise_power_mw(bw_mhz, noise_figure_db, c.noise_temperature_k)
-            w = rng.standard_normal((nfft, n_rx, n_tx, 2)) @ np.array([1.0, 1j])
-            h = h + math.sqrt(sigma2 / 2) * w
-        rms = math.sqrt(float(np.mean(np.abs(h) ** 2)))
-        gain = c.agc_target / rms if rms > 0 else 1.0
+            w = draws.noise                                                    # (F, K, M, N): draw order
+            w *= math.sqrt(sigma2 / 2)
+            h += w.transpose(0, 2, 3, 1)
+        sq = h.view(np.float64).reshape(n, -1)
+        rms = np.sqrt(np.einsum("ij,ij->i", sq, sq) / (nfft * n_rx * n_tx))
+        gain = np.where(rms > 0, c.agc_target / np.where(rms > 0, rms, 1.0), 1.0)
         if c.agc and c.agc_jitter_db > 0:
-            gain *= 10 ** (c.agc_jitter_db * rng.standard_normal() / 20)
-        h = h * gain
-        if c.subband_rotation:
-            h = h * subband_rotation(bw_mhz)[:, None, None]
+            gain = gain * 10 ** (c.agc_jitter_db * draws.agc_z / 20)
+        post = gain[:, None] * (_rotation(bw_mhz)[None, :] if c.subband_rotation else 1.0)
+        h *= np.broadcast_to(post, (n, nfft))[:, None, None, :]
         return h, rx_power_mw
+
+    def _chain_factor(self, offsets: ChainOffsets, centre_channel: int, bw_mhz: int, t: np.ndarray) -> np.ndarray:
+        """``offsets.factor`` in chain-major layout: (n, K), or (F, n, K) when the offsets drift; the static ones
+        are cached (per offsets object, so a reset, which draws new objects, misses the cache)."""
+        freqs = _freqs(centre_channel, bw_mhz)
+        if np.any(offsets.drift_rad_s):
+            return np.swapaxes(offsets.factor(freqs, np.asarray(t, dtype=float)), -1, -2)
+        key = (id(offsets), centre_channel, bw_mhz)
+        got = self._factors.get(key)
+        if got is None or got[0] is not offsets:
+            if len(self._factors) >= 256:
+                self._factors.clear()
+            got = self._factors[key] = (offsets, np.ascontiguousarray(offsets.factor(freqs, 0.0).T))
+        return got[1]
+
+    @staticmethod
+    def phy_status_from_draws(raw: np.ndarray, rssi_dbm: np.ndarray) -> np.ndarray:
+        """:meth:`phy_status_bytes` of many frames (F, 12) uint8 from their random bytes (F, 12)."""
+        out = np.array(raw, dtype=np.uint8)
+        out[:, 0] = 0x02
+        out[:, 6] = np.asarray(rssi_dbm).astype(np.int64) & 0xFF
+        return out
+
+    @staticmethod
+    def overwrite_phy_status_batch(h: np.ndarray, bw_mhz: int, status: np.ndarray) -> np.ndarray:
+        """:meth:`overwrite_phy_status` of F chain-major frames (F, n_rx, n_tx, nfft) with their status bytes
+        (F, 12), in place."""
+        words = np.ascontiguousarray(status, dtype=np.uint8).view("<u4")               # (F, 3)
+        h[..., phy_status_k(bw_mhz) + h.shape[-1] // 2] = unpack_words(words, "4366c0")[:, None, None, :]
+        return h
 
     @staticmethod
     def overwrite_phy_status(h: np.ndarray, bw_mhz: int, status: bytes) -> np.ndarray:
@@ -210,4 +336,4 @@ class Impairments:
         return got
 
 
-__all__ = ["ChainOffsets", "ImpairmentConfig", "Impairments", "noise_power_mw"]
+__all__ = ["ChainOffsets", "FrameDraws", "ImpairmentConfig", "Impairments", "noise_power_mw"]
