@@ -2,7 +2,14 @@
 
 State is bounded: at most ``max_transmitters`` windows (least recently heard evicted), each a ring buffer of at most
 ``window`` frames no older than ``window_s`` (the P2SLAM-style reflection-suppressing time averaging), dropped after
-``ttl_s`` of silence. Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
+``ttl_s`` of silence.
+
+Windows and motion: a window assumes the bearing is constant over it. For a static receiver watching a robot (the
+original WiROS setup) 10 frames / 2 s smear little; for a receiver *on* a turning robot they blur the bearing (a 5-frame
+window cost aoa_only ~8° on the simulated drive), so ``wiros bearings`` defaults to 1 frame. Motion-compensated windows
+(rotating each frame's steering by the odometry yaw change) are not implemented: the pipeline has no odometry input.
+
+Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
 """
 
 from __future__ import annotations
@@ -39,7 +46,8 @@ class BearingPipeline:
     ``tx_array``: geometry of MIMO transmitters, enables AoD for algorithms that do not estimate it themselves.
     """
 
-    def __init__(self, array: ArrayGeometry, algorithm: str = DEFAULT_ALGORITHM, calibrations: CalibrationStore | None = None,
+    def __init__(self, array: ArrayGeometry, algorithm: str = DEFAULT_ALGORITHM,
+                 calibrations: CalibrationStore | None = None,
                  rssi_threshold_dbm: float = -65.0, window: int = 10, window_s: float = 2.0,
                  max_transmitters: int = 256, ttl_s: float = 30.0, tx_array: ArrayGeometry | None = None,
                  grid: Grid | None = None, with_profile: bool = False, require_calibration: bool = False,

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import (SigmaParams, BearingEstimator, Estimate, angle_steering, estimate_snr, interp_grid,
-                                           refine_peak_1d, register)
+from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, SigmaParams, angle_steering, estimate_snr,
+                                           interp_grid, refine_peak_1d, register)
 from wiros.bearing.types import Profile
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from wiros.arrays import ArrayGeometry, rtac86u_ula
-from wiros.bearing.algorithms.base import (SigmaParams, BearingEstimator, Estimate, Grid, angle_steering, aoa_sigma,
+from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, Grid, SigmaParams, angle_steering, aoa_sigma,
                                            delay_steering, interp_grid, refine_peak_1d, register)
 from wiros.convention import fold_to_front, wrap_angle
 

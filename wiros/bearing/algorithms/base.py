@@ -262,7 +262,10 @@ def calibrated_sigma(positions_m: np.ndarray, theta_rad: float, freqs_hz: np.nda
         eps = max(0.0, 1.0 - float(fit_fraction) - 1.0 / (1.0 + snr))
         var += (params.kappa * width) ** 2 * eps
     if cut is not None and i_peak is not None:
-        var += ambiguity_var(np.asarray(cut, float), int(i_peak), grid, float(np.hypot(params.ambiguity_rel_std, np.sqrt(2.0 / max(snr * n_snapshots * f.size * d.size, 1e-12)))))
+        # relative std of a peak's power: model error, plus noise after the array/band/snapshot gain
+        rel_std = float(np.hypot(params.ambiguity_rel_std, np.sqrt(2.0 / max(snr * n_snapshots * f.size * d.size,
+                                                                            1e-12))))
+        var += ambiguity_var(np.asarray(cut, float), int(i_peak), grid, rel_std)
     return float(min(np.pi, np.sqrt(var + params.floor_rad ** 2)))
 
 
@@ -307,6 +310,7 @@ class BearingEstimator:
         self.sigma_scale = float(sigma_scale)
         self.options = options
         self._conj_cache: dict = {}
+        self._y_linear = bool(array.is_y_axis_linear)
 
     def positions(self, p: Prepared) -> np.ndarray:
         return self.array.positions_m[p.rx_chains]
@@ -330,7 +334,7 @@ class BearingEstimator:
         return est
 
     def fold(self, theta: float) -> float:
-        return float(fold_to_front(theta)) if self.array.is_y_axis_linear else float(wrap_angle(theta))
+        return float(fold_to_front(theta)) if self._y_linear else float(wrap_angle(theta))
 
     def estimate_window(self, frames: list[Prepared], with_profile: bool) -> Estimate:
         raise NotImplementedError
@@ -353,17 +357,25 @@ class BearingEstimator:
             self._conj_cache[key] = hit
         return hit
 
-    def profile_2d_each(self, vectors: np.ndarray, p: Prepared) -> np.ndarray:
-        """|Σ_km conj(A[θ,m] T[k,d]) X_c[k,m]|² for each X_c = vectors[c] (K, M): (C, n_theta, n_range).
-        Two matmuls with the cached steering (delay matched filter, then the angle beamformer)."""
+    def _profile_z(self, vectors: np.ndarray, p: Prepared) -> np.ndarray:
+        """Matched-filter outputs z[θ, d, c] of X_c = vectors[c] (K, M): two contiguous GEMMs with the cached
+        steering (delay matched filter on all chains and columns at once, then the angle beamformer)."""
         a_c, tau_c = self.conj_steering(p)
-        y = np.matmul(np.swapaxes(vectors, 1, 2), tau_c)        # (C, M, n_range)
-        z = np.matmul(a_c, y)                                     # (C, n_theta, n_range)
-        return z.real ** 2 + z.imag ** 2
+        c, k, m = vectors.shape
+        x = np.ascontiguousarray(np.moveaxis(vectors, 0, -1)).reshape(k, m * c)     # (K, M·C)
+        y = (tau_c.T @ x).reshape(-1, m, c)                                          # (n_range, M, C)
+        y = np.ascontiguousarray(y.transpose(1, 0, 2)).reshape(m, -1)                # (M, n_range·C)
+        return (a_c @ y).reshape(a_c.shape[0], -1, c)                                # (n_theta, n_range, C)
+
+    def profile_2d_each(self, vectors: np.ndarray, p: Prepared) -> np.ndarray:
+        """|Σ_km conj(A[θ,m] T[k,d]) X_c[k,m]|² for each X_c = vectors[c] (K, M): (C, n_theta, n_range)."""
+        z = self._profile_z(vectors, p)
+        return np.moveaxis(z.real ** 2 + z.imag ** 2, -1, 0)
 
     def profile_2d(self, vectors: np.ndarray, p: Prepared) -> np.ndarray:
         """Σ_c |Σ_km conj(A[θ,m] T[k,d]) X_c[k,m]|² for X_c = vectors[c] (K, M): (n_theta, n_range)."""
-        return self.profile_2d_each(vectors, p).sum(axis=0)
+        z = np.ascontiguousarray(self._profile_z(vectors, p)).view(np.float64)       # (n_theta, n_range, 2C)
+        return np.einsum("tdi,tdi->td", z, z)                                         # Σ_c |z|², one fused pass
 
     def finish_2d(self, power: np.ndarray, frames: list[Prepared], with_profile: bool, snr: float | None = None,
                   n_paths: int | None = None, strength: np.ndarray | None = None,

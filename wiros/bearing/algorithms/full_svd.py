@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import SigmaParams, BearingEstimator, Estimate, register
+from wiros.bearing.algorithms.base import BearingEstimator, Estimate, SigmaParams, register
 
 
 def stacked_columns(frames) -> np.ndarray:

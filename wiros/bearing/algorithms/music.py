@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import SigmaParams, BearingEstimator, Estimate, mdl_order, register
+from wiros.bearing.algorithms.base import BearingEstimator, Estimate, SigmaParams, mdl_order, register
 from wiros.bearing.algorithms.full_svd import principal_subspace, stacked_columns
 
 MAX_PATHS = 6

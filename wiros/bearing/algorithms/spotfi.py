@@ -16,8 +16,8 @@ from functools import lru_cache
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from wiros.bearing.algorithms.base import (SigmaParams, BearingEstimator, Estimate, angle_steering, delay_steering, mdl_order,
-                                           register)
+from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, SigmaParams, angle_steering, delay_steering,
+                                           mdl_order, register)
 from wiros.bearing.errors import BadCsi
 from wiros.csi.channels import SUBCARRIER_SPACING_HZ
 from wiros.errors import ParameterError
