@@ -74,14 +74,15 @@ def test_snapshot_fix_at_every_epoch_with_two_aps(exported, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="track median measured 0.93 m on this data; the 0.8 m target is not reached yet",
-                   strict=False)
 def test_track_mode_median(exported, tmp_path):
     fixes = _run(exported, "track", tmp_path)
     e, coverage = _errors(fixes, exported["t"], exported["truth_xy"], max_age_s=0.25)
+    snap = _run(exported, "snapshot", tmp_path)
+    e_snap, _ = _errors(snap, exported["t"], exported["truth_xy"], max_age_s=3.0)
     assert coverage > 0.99
-    assert e.max() < 20.0
     assert np.median(e) <= 0.8
+    assert np.percentile(e, 90) <= np.percentile(e_snap, 90)     # smoothing must not buy the median with the tail
+    assert e.max() <= e_snap.max()
 
 
 def test_exact_bearings_give_exact_fixes(tmp_path):

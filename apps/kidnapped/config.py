@@ -28,21 +28,30 @@ class LocalizerConfig:
     keyframe_s: float = 0.2
     lag_s: float = 3.0
     walk_sigma_m_rts: float = 0.3
+    track_robust_k: float = 0.6
     gate_sigmas: float = 4.0
     lost_window_s: float = 3.0
     lost_inlier_fraction: float = 0.3
     lost_jump_m: float = 3.0
-    output_lag_s: float = 0.0
+    output_lag_s: float = 1.0
     ap_yaw_sigma_deg: float = 10.0
+    motion: str = "random_walk"
+    accel_sigma_m_s2: float = 0.2
+    adaptive_sigma: bool = False
+    adaptive_window: int = 300
 
     def __post_init__(self) -> None:
         if self.per_ap not in ("latest", "all"):
             raise ParameterError(f"per_ap must be 'latest' or 'all', got {self.per_ap!r}")
         if self.robust not in ("cauchy", "huber", "none"):
             raise ParameterError(f"robust must be cauchy, huber or none, got {self.robust!r}")
+        if self.motion not in ("random_walk", "constant_velocity"):
+            raise ParameterError(f"motion must be random_walk or constant_velocity, got {self.motion!r}")
+        if not 0.0 <= self.output_lag_s < self.lag_s:
+            raise ParameterError(f"output_lag_s must be in [0, lag_s), got {self.output_lag_s!r}")
         if self.mirror not in ("none", "mixture"):
             raise ParameterError(f"mirror must be none or mixture, got {self.mirror!r}")
-        for name in ("window_s", "robust_k", "keyframe_s", "lag_s", "walk_sigma_m_rts", "gate_sigmas"):
+        for name in ("window_s", "robust_k", "track_robust_k", "keyframe_s", "lag_s", "walk_sigma_m_rts", "gate_sigmas"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} must be positive, got {getattr(self, name)!r}")
         if self.min_aps < 2 or self.max_per_ap < 1:

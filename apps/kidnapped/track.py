@@ -1,16 +1,24 @@
-"""Track mode: a GTSAM fixed-lag smoother over robot positions with a random-walk motion prior.
+"""Track mode: a GTSAM fixed-lag smoother over robot positions with a motion prior and online AP-yaw calibration.
 
-Graph (native factors only): robot ``Point2`` keys ``X(k)`` at keyframes every ``keyframe_s``; each AP a ``Pose2``
-key ``A(i)`` pinned by :func:`wiros.factors.known_pose_prior`; every new AP-side bearing is a robust
-:func:`wiros.factors.ap_bearing_factor` (``BearingFactor2D``) on its keyframe; consecutive keyframes are joined by a
-zero-mean ``BetweenFactorPoint2`` with ``σ = walk_sigma_m_rts · √Δt``. ``gtsam.IncrementalFixedLagSmoother`` keeps the
-last ``lag_s`` seconds (AP keys get a fresh timestamp at every update so they are never marginalised).
+Graph: robot ``Point2`` keys ``X(k)`` at keyframes every ``keyframe_s``; each AP a ``Pose2`` key ``A(i)`` whose
+position is pinned and whose array yaw has a ``ap_yaw_sigma_deg`` prior (self-calibrated online: a yaw error of a few
+degrees is the dominant systematic error at 5-10 m range); every new AP-side bearing is a robust
+:func:`wiros.factors.ap_bearing_factor` (``BearingFactor2D``) on its keyframe. Motion prior (``motion``):
+
+- ``random_walk``: ``BetweenFactorPoint2(X(k-1), X(k), 0, σ = walk_sigma_m_rts·√Δt)``;
+- ``constant_velocity``: velocity keys ``V(k)`` (Point2), ``x_k = x_{k-1} + v_{k-1}·Δt`` (a small linear
+  CustomFactor, σ = ``walk_sigma_m_rts·√Δt``) and ``v_k = v_{k-1}`` (σ = ``accel_sigma_m_s2·√Δt``), with a
+  ``speed_prior_m_s`` prior on the first velocity.
+
+``gtsam.IncrementalFixedLagSmoother`` keeps the last ``lag_s`` seconds (AP keys get a fresh timestamp at every update
+so they are never marginalised). The reported fix of keyframe ``k`` is its smoothed estimate ``output_lag_s`` later
+(0 = causal/filtered), stamped with the keyframe's own time.
 
 Outlier gating: a bearing whose residual against the predicted position exceeds ``gate_sigmas`` times its predicted
 spread is not added (counted in ``n_gated``). Lost rule (kidnap detection): when the inlier fraction over the last
 ``lost_window_s`` drops below ``lost_inlier_fraction`` (robust residuals blew up), or a snapshot fix computed from the
-same bearings disagrees by more than ``lost_jump_m`` for ``lost_window_s``, the track is re-initialised from that
-snapshot fix.
+same bearings disagrees by more than ``lost_jump_m`` for ``lost_window_s``, the track is declared lost and re-started
+from the next snapshot fix. The AP yaw estimates survive a re-start (they describe the APs, not the robot).
 """
 
 from __future__ import annotations
@@ -21,12 +29,15 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import A, X
+from gtsam.symbol_shorthand import A, V, X
 
-from wiros.factors import ap_bearing_factor, known_pose_prior
+from wiros.factors import ap_bearing_factor
 from kidnapped.aps import AccessPoint
 from kidnapped.config import LocalizerConfig
 from kidnapped.snapshot import BearingArrays, _effective_sigma, snapshot_batch
+
+#: extra yaw sigma added to a carried-over AP yaw estimate at a re-start (a wrong calibration must stay correctable)
+_YAW_CARRY_INFLATION_RAD = math.radians(1.0)
 
 
 @dataclass
@@ -34,44 +45,91 @@ class TrackResult:
     t: np.ndarray
     xy: np.ndarray
     sigma_xy: np.ndarray
+    cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 2)))
     n_gated: int = 0
     n_used: int = 0
     reinit_times: list[float] = field(default_factory=list)
+    lost_times: list[float] = field(default_factory=list)
+
+
+def _cv_error(dt: float):
+    """CustomFactor error ``x_k − x_{k−1} − v_{k−1}·dt`` on keys (X(k−1), V(k−1), X(k))."""
+    eye = np.eye(2)
+
+    def err(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        k0, kv, k1 = this.keys()
+        e = np.asarray(values.atPoint2(k1)) - np.asarray(values.atPoint2(k0)) - dt * np.asarray(values.atPoint2(kv))
+        if H is not None:
+            H[0], H[1], H[2] = -eye, -dt * eye, eye
+        return e
+
+    return err
 
 
 class TrackLocalizer:
-    """Incremental tracker. Feed bearings in time order with :meth:`add_keyframe`; read :attr:`xy` / :attr:`sigma_xy`."""
+    """Incremental tracker. Feed keyframes in time order with :meth:`add_keyframe`; read :attr:`xy` / :attr:`cov`
+    (newest keyframe) or :meth:`lagged` (the smoothed estimate ``output_lag_s`` back)."""
 
     def __init__(self, aps: list[AccessPoint], cfg: LocalizerConfig) -> None:
         self.aps, self.cfg = aps, cfg
         self.k = -1
-        self.t_last = None
-        self.xy = None
-        self.cov = None
+        self.t_last: float | None = None
+        self.xy: np.ndarray | None = None
+        self.cov: np.ndarray | None = None
         self.lost = True
         self.events: deque = deque()          # (t, inlier: bool)
-        self.disagree_since = None
+        self.disagree_since: float | None = None
         self.n_gated = self.n_used = 0
         self.reinit_times: list[float] = []
+        self.lost_times: list[float] = []
+        self.kf: deque = deque()              # (t, k) of keyframes still inside the smoother window
+        self.k_first = 0                      # first keyframe of the current track segment
+        # AP yaw calibration (rad) and its sigma, carried across re-starts
+        self.ap_yaw = np.array([a.yaw_rad for a in aps], dtype=float)
+        self.ap_yaw_sigma = np.full(len(aps), max(math.radians(cfg.ap_yaw_sigma_deg), 1e-6))
+        # per-AP whitened innovations |res| / sigma, for the adaptive noise scale (also carried across re-starts)
+        self.innov: list[deque] = [deque(maxlen=max(cfg.adaptive_window, 1)) for _ in aps]
+
+    def noise_scale(self, ap: int) -> float:
+        """Robust scale (1.4826·MAD about 0) of AP ``ap``'s recent whitened innovations, clipped to [0.5, 4];
+        1 until ``adaptive_window / 4`` innovations are in (or with ``adaptive_sigma`` off)."""
+        n_min = max(self.cfg.adaptive_window // 4, 1)
+        if not self.cfg.adaptive_sigma or len(self.innov[ap]) < n_min:
+            return 1.0
+        scales = [float(np.median(q)) for q in self.innov if len(q) >= n_min]
+        # relative: the nominal sigma keeps the overall level (gating, balance with the motion prior)
+        rel = float(np.median(self.innov[ap])) / math.exp(float(np.mean(np.log(np.maximum(scales, 1e-9)))))
+        return float(np.clip(rel, 0.5, 4.0))
+
+    @property
+    def cv(self) -> bool:
+        return self.cfg.motion == "constant_velocity"
 
     def _reset(self, t: float, xy: np.ndarray, sigma_m: float) -> None:
         cfg = self.cfg
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(0.01)
         params.relinearizeSkip = 1
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.cfg.lag_s, params)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(cfg.lag_s, params)
         self.t0 = t
         self.k += 1
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        self.k_first = self.k
+        self.kf.clear()
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         for i, ap in enumerate(self.aps):
-            pose = gtsam.Pose2(ap.xy_m[0], ap.xy_m[1], ap.yaw_rad)
-            # Position surveyed; the array yaw is estimated online (AP yaw calibration error / bias).
-            sig = np.array([1e-4, 1e-4, max(math.radians(cfg.ap_yaw_sigma_deg), 1e-6)])
+            pose = gtsam.Pose2(ap.xy_m[0], ap.xy_m[1], float(self.ap_yaw[i]))
+            sig = np.array([1e-4, 1e-4, float(self.ap_yaw_sigma[i])])
             graph.add(gtsam.PriorFactorPose2(A(i), pose, gtsam.noiseModel.Diagonal.Sigmas(sig)))
             values.insert(A(i), pose)
         graph.add(gtsam.PriorFactorPoint2(X(self.k), xy, gtsam.noiseModel.Isotropic.Sigma(2, max(sigma_m, 0.5))))
         values.insert(X(self.k), np.asarray(xy, float))
-        self._update(graph, values, [X(self.k)], t)
+        keys = [X(self.k)]
+        if self.cv:
+            graph.add(gtsam.PriorFactorPoint2(V(self.k), np.zeros(2),
+                                              gtsam.noiseModel.Isotropic.Sigma(2, max(cfg.speed_prior_m_s, 1e-3))))
+            values.insert(V(self.k), np.zeros(2))
+            keys.append(V(self.k))
+        self._update(graph, values, keys, t)
         self.t_last, self.lost = t, False
         self.events.clear()
         self.disagree_since = None
@@ -84,9 +142,40 @@ class TrackLocalizer:
         for key in new_keys:
             stamps.insert((key, rel))
         self.smoother.update(graph, values, stamps)
-        est = self.smoother.calculateEstimate()
-        self.xy = np.asarray(est.atPoint2(X(self.k)))
+        self.est = self.smoother.calculateEstimate()
+        self.xy = np.asarray(self.est.atPoint2(X(self.k)))
         self.cov = np.asarray(self.smoother.marginalCovariance(X(self.k)))
+        self.kf.append((t, self.k))
+        while self.kf and self.kf[0][0] < t - 0.9 * self.cfg.lag_s:
+            self.kf.popleft()
+
+    def _save_ap_yaws(self) -> None:
+        for i in range(len(self.aps)):
+            try:
+                yaw = self.est.atPose2(A(i)).theta()
+                var = float(np.asarray(self.smoother.marginalCovariance(A(i)))[2, 2])
+            except RuntimeError:
+                continue
+            prior = math.radians(self.cfg.ap_yaw_sigma_deg)
+            self.ap_yaw[i] = yaw
+            self.ap_yaw_sigma[i] = min(math.sqrt(max(var, 0.0) + _YAW_CARRY_INFLATION_RAD**2), max(prior, 1e-6))
+
+    def lagged(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """``(t, xy, cov)`` of the newest keyframe at least ``output_lag_s`` old, from the current smoothed estimate
+        (the newest keyframe when the lag is 0 or the segment is younger than the lag); None when lost."""
+        if self.lost or self.xy is None:
+            return None
+        target = self.t_last - self.cfg.output_lag_s
+        t_k, k = self.kf[-1]
+        for tt, kk in reversed(self.kf):
+            if tt <= target + 1e-9:
+                t_k, k = tt, kk
+                break
+        else:
+            t_k, k = self.kf[0]
+        if k == self.k:
+            return t_k, self.xy, self.cov
+        return t_k, np.asarray(self.est.atPoint2(X(k))), np.asarray(self.smoother.marginalCovariance(X(k)))
 
     def add_keyframe(self, t: float, ap_index: np.ndarray, aoa_rad: np.ndarray, sigma_rad: np.ndarray,
                      snapshot_xy: np.ndarray | None, snapshot_sigma: float) -> None:
@@ -99,73 +188,106 @@ class TrackLocalizer:
                 self._reset(t, snapshot_xy, snapshot_sigma)
             return
         dt = max(t - self.t_last, 1e-3)
-        prev = X(self.k)
+        prev = self.k
         self.k += 1
         key = X(self.k)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         walk = cfg.walk_sigma_m_rts * math.sqrt(dt)
-        graph.add(gtsam.BetweenFactorPoint2(prev, key, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, walk)))
-        values.insert(key, self.xy)
+        keys = [key]
+        if self.cv:
+            v_prev = np.asarray(self.est.atPoint2(V(prev)))
+            graph.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(2, walk), [X(prev), V(prev), key],
+                                         _cv_error(dt)))
+            graph.add(gtsam.BetweenFactorPoint2(V(prev), V(self.k), np.zeros(2),
+                                                gtsam.noiseModel.Isotropic.Sigma(2, cfg.accel_sigma_m_s2 * math.sqrt(dt))))
+            pred = self.xy + v_prev * dt
+            values.insert(key, pred)
+            values.insert(V(self.k), v_prev)
+            keys.append(V(self.k))
+        else:
+            pred = self.xy
+            graph.add(gtsam.BetweenFactorPoint2(X(prev), key, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, walk)))
+            values.insert(key, pred)
         pred_var = float(np.trace(self.cov)) / 2.0 + walk**2
         for a, aoa, sig in zip(ap_index, aoa_rad, sigma_rad):
             ap = self.aps[a]
-            s_eff = float(_effective_sigma(np.array(aoa), np.array(sig), np.array(ap.linear), cfg))
-            d = self.xy - np.asarray(ap.xy_m)
+            s_nom = float(_effective_sigma(np.array(aoa), np.array(sig), np.array(ap.linear), cfg))
+            s_eff = s_nom * self.noise_scale(int(a))
+            d = pred - np.asarray(ap.xy_m)
             rng = max(float(np.hypot(*d)), 0.3)
-            res = math.remainder(math.atan2(d[1], d[0]) - ap.yaw_rad - aoa, 2 * math.pi)
-            spread = math.sqrt(s_eff**2 + pred_var / rng**2)
+            res = math.remainder(math.atan2(d[1], d[0]) - self.ap_yaw[a] - aoa, 2 * math.pi)
+            self.innov[int(a)].append(abs(res) / math.sqrt(s_nom**2 + pred_var / rng**2))
+            spread = math.sqrt(s_eff**2 + pred_var / rng**2 + float(self.ap_yaw_sigma[a]) ** 2)
             inlier = abs(res) <= cfg.gate_sigmas * spread
             self.events.append((t, inlier))
             if not inlier:
                 self.n_gated += 1
                 continue
             self.n_used += 1
-            graph.add(ap_bearing_factor(A(int(a)), key, float(aoa), s_eff, robot="point", robust=cfg.robust
-                                        if cfg.robust != "none" else None, robust_k=cfg.robust_k))
-        self._update(graph, values, [key], t)
+            graph.add(ap_bearing_factor(A(int(a)), key, float(aoa), s_eff, robot="point",
+                                        robust=cfg.robust if cfg.robust != "none" else None,
+                                        robust_k=cfg.track_robust_k))
+        self._update(graph, values, keys, t)
+        for i in range(len(self.aps)):
+            self.ap_yaw[i] = self.est.atPose2(A(i)).theta()
         self.t_last = t
         while self.events and self.events[0][0] < t - cfg.lost_window_s:
             self.events.popleft()
         self._check_lost(t, snapshot_xy)
+
+    def _declare_lost(self, t: float) -> None:
+        self._save_ap_yaws()
+        self.lost = True
+        self.lost_times.append(t)
 
     def _check_lost(self, t: float, snapshot_xy: np.ndarray | None) -> None:
         cfg = self.cfg
         if len(self.events) >= 8:
             frac = sum(1 for _, ok in self.events if ok) / len(self.events)
             if frac < cfg.lost_inlier_fraction:
-                self.lost = True
+                self._declare_lost(t)
                 return
         if snapshot_xy is not None and np.all(np.isfinite(snapshot_xy)) \
                 and np.hypot(*(snapshot_xy - self.xy)) > cfg.lost_jump_m:
             self.disagree_since = t if self.disagree_since is None else self.disagree_since
             if t - self.disagree_since >= cfg.lost_window_s:
-                self.lost = True
+                self._declare_lost(t)
         else:
             self.disagree_since = None
 
 
 def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig) -> TrackResult:
-    """Run the tracker over all bearings; one output per keyframe once initialised."""
+    """Run the tracker over all bearings; one output per keyframe once initialised (see :meth:`TrackLocalizer.lagged`)."""
     if len(b.t) == 0:
         return TrackResult(np.zeros(0), np.zeros((0, 2)), np.zeros(0))
     kf_times = np.arange(b.t[0] + cfg.keyframe_s, b.t[-1] + cfg.keyframe_s, cfg.keyframe_s)
     snap = snapshot_batch(aps, b, kf_times, cfg)
     tracker = TrackLocalizer(aps, cfg)
     bounds = np.searchsorted(b.t, kf_times, side="right")
-    out_t, out_xy, out_s = [], [], []
+    out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
     lo = 0
     for j, t in enumerate(kf_times):
         hi = bounds[j]
         sl = slice(lo, hi)
         lo = hi
         sx = snap.xy[j] if snap.n_aps[j] >= cfg.min_aps else None
+        was_lost = tracker.lost
         tracker.add_keyframe(float(t), b.ap_index[sl], b.aoa_rad[sl], b.sigma_rad[sl], sx, float(snap.sigma_xy[j]))
-        if not tracker.lost and tracker.xy is not None:
-            out_t.append(t)
-            out_xy.append(tracker.xy)
-            out_s.append(math.sqrt(max(float(np.trace(tracker.cov)) / 2.0, 0.0)))
-    return TrackResult(np.asarray(out_t), np.asarray(out_xy).reshape(-1, 2), np.asarray(out_s),
-                       tracker.n_gated, tracker.n_used, tracker.reinit_times)
+        if tracker.lost:
+            continue
+        if was_lost or cfg.output_lag_s <= 0:
+            out[float(t)] = (tracker.xy, tracker.cov)
+        else:
+            # every keyframe gets its causal estimate now and its smoothed one once it is output_lag_s old
+            out.setdefault(float(t), (tracker.xy, tracker.cov))
+            r = tracker.lagged()
+            if r is not None:
+                out[float(r[0])] = (r[1], r[2])
+    ts = np.array(sorted(out))
+    xy = np.array([out[t][0] for t in ts]).reshape(-1, 2)
+    cov = np.array([out[t][1] for t in ts]).reshape(-1, 2, 2)
+    sig = np.sqrt(np.clip(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0, None))
+    return TrackResult(ts, xy, sig, cov, tracker.n_gated, tracker.n_used, tracker.reinit_times, tracker.lost_times)
 
 
 __all__ = ["TrackLocalizer", "TrackResult", "track_batch"]

@@ -7,7 +7,7 @@ localizer:
   max_per_ap: 16             # cap on bearings per AP when per_ap = all
   min_aps: 2                 # a fix needs bearings from at least this many APs
   robust: cauchy             # cauchy | huber | none (kernel on whitened angular residuals)
-  robust_k: 1.5              # kernel constant, in sigmas
+  robust_k: 1.5              # kernel constant, in sigmas (snapshot)
   sigma_floor_deg: 1.0       # lower bound on a bearing's sigma
   endfire_inflation: true    # linear arrays: sigma / cos(aoa) (beam widens toward endfire)
   endfire_limit_deg: 70.0    # ... capped at this |aoa|
@@ -19,18 +19,27 @@ localizer:
   keyframe_s: 0.2            # robot position keyframe period (s); one output fix per keyframe
   lag_s: 3.0                 # smoother lag (s)
   walk_sigma_m_rts: 0.3      # random-walk motion prior, m / sqrt(s)
+  track_robust_k: 0.6        # Cauchy constant of the track-mode bearing factors, in sigmas (narrow: real AoA errors are
+                             #   heavy-tailed and persistent; 0.5-0.8 measured best on real data, see bench/RESULTS.md)
   gate_sigmas: 4.0           # bearings whose residual exceeds this many predicted sigmas are gated out
   lost_window_s: 3.0         # window of the lost rule (s)
   lost_inlier_fraction: 0.3  # lost when fewer inliers than this in the window ...
   lost_jump_m: 3.0           # ... or the snapshot fix disagrees by more than this for lost_window_s
-  output_lag_s: 0.0          # reserved: 0 = causal (filtered) output
-  ap_yaw_sigma_deg: 10.0     # prior sigma on each AP's array yaw (self-calibrated online in track mode)
-node:
+  output_lag_s: 1.0          # fixes are the smoothed estimate this long after their stamp (0 = causal/filtered);
+                             #   the node publishes each pose once, output_lag_s late, stamped with its own time
+  ap_yaw_sigma_deg: 10.0     # prior sigma on each AP's array yaw (self-calibrated online; kept across re-inits)
+  motion: random_walk        # random_walk | constant_velocity (CV measured worse on the real data)
+  accel_sigma_m_s2: 0.2      # constant_velocity: velocity random walk, m/s per sqrt(s)
+  adaptive_sigma: false      # scale each AP's sigma by its recent innovation spread (measured worse on real data)
+  adaptive_window: 300       # innovations per AP for adaptive_sigma
+node:                        # ROS-only parameters of the `localizer` node (apps/kidnapped/node.py)
   mode: track                # snapshot | track
-  robot_id: ""               # robot MAC; empty = any transmitter
-  aps_file: ""               # APS YAML (required)
-  bearing_topics: [/bearing] # rf_msgs/Bearing topics from the AP-side bearing nodes
-  pose_topic: initialpose    # geometry_msgs/PoseWithCovarianceStamped out (frame `map`)
-  status_topic: ~/status     # std_msgs/String: "ok" / "lost" / "waiting"
-  frame_id: map
-  publish_period_s: 0.2      # how often a fix is computed and published
+  robot_id: ""               # robot MAC (the AP-side bearings' txmac); empty = any transmitter
+  aps_file: ""               # APS YAML (required): aps: [{id, rx_id, mac, position: [x, y], yaw_deg, array}]
+  bearing_topics: [/bearing_estimate]  # rf_msgs/BearingEstimate topics of the AP-side bearing nodes
+  upstream_bearing_topics: [""]        # upstream rf_msgs/Bearing topics (fallback; ap_id = index in aps_file)
+  default_sigma_deg: 7.0     # sigma for upstream rf_msgs/Bearing (which carries none)
+  pose_topic: initialpose    # geometry_msgs/PoseWithCovarianceStamped out (AMCL / Nav2 initial pose)
+  status_topic: ~/status     # std_msgs/String: waiting | tracking | lost (on change and every status_period_s)
+  frame_id: map              # frame of the published pose
+  status_period_s: 1.0       # status re-publish period (s)

@@ -1,0 +1,158 @@
+"""``localizer`` (``ros2 run kidnapped localizer``): the ROS 2 adapter of :class:`kidnapped.online.OnlineLocalizer`.
+
+In: rf_msgs/BearingEstimate on ``node.bearing_topics`` and, as a fallback, upstream rf_msgs/Bearing on
+``node.upstream_bearing_topics`` (``ap_id`` = index into the APS file, ``aoa[0]``, sigma ``node.default_sigma_deg``).
+Out: geometry_msgs/PoseWithCovarianceStamped on ``node.pose_topic`` (default ``initialpose``, frame ``node.frame_id``:
+what AMCL / Nav2 take as an initial pose; x/y covariance from the solver, yaw unobservable from AP-side bearings so
+its variance is π², z/roll/pitch 1e6) and std_msgs/String on ``node.status_topic``: ``waiting`` | ``tracking`` |
+``lost``, published on every change and every ``node.status_period_s``.
+Parameters: wiros/config/localizer.yaml (``config_file``), each key overridable as ``localizer.<key>`` /
+``node.<key>``. Time is taken from the bearing stamps (so bag playback works).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+NODE_NAME = "localizer"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "wiros" / "config" / "localizer.yaml"
+NODE_DEFAULTS: dict[str, Any] = {
+    "mode": "track", "robot_id": "", "aps_file": "", "bearing_topics": ["/bearing_estimate"],
+    "upstream_bearing_topics": [""], "default_sigma_deg": 7.0, "pose_topic": "initialpose",
+    "status_topic": "~/status", "frame_id": "map", "status_period_s": 1.0,
+}
+
+
+def _stamp_s(stamp: Any) -> float:
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def _mac(raw: Any) -> str:
+    return ":".join(f"{int(b):02x}" for b in bytes(raw))
+
+
+def load_node_config(path: str | None) -> tuple[dict, dict]:
+    """``(localizer section, node section with defaults)`` of the YAML at ``path`` (default: the packaged one)."""
+    import yaml
+
+    p = Path(path) if path else DEFAULT_CONFIG
+    data = (yaml.safe_load(p.read_text()) or {}) if p.exists() else {}
+    node = dict(NODE_DEFAULTS)
+    node.update(data.get("node") or {})
+    return dict(data.get("localizer") or {}), node
+
+
+def pose_msg_fields(xy, cov) -> tuple[list[float], list[float]]:
+    """``(position xyz, 36-element covariance)`` of a 2-D fix for PoseWithCovariance (yaw unobserved: π²)."""
+    c = [0.0] * 36
+    c[0], c[1], c[6], c[7] = float(cov[0][0]), float(cov[0][1]), float(cov[1][0]), float(cov[1][1])
+    c[14] = c[21] = c[28] = 1e6
+    c[35] = math.pi ** 2
+    return [float(xy[0]), float(xy[1]), 0.0], c
+
+
+def main(argv: list[str] | None = None) -> int:
+    import rclpy
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from rf_msgs.msg import Bearing as UpstreamBearing
+    from rf_msgs.msg import BearingEstimate
+    from std_msgs.msg import String
+
+    from kidnapped.aps import load_aps
+    from kidnapped.config import LocalizerConfig
+    from kidnapped.online import OnlineLocalizer
+
+    class LocalizerNode(Node):
+        def __init__(self) -> None:
+            super().__init__(NODE_NAME)
+            loc_d, node_d = load_node_config(self.declare_parameter("config_file", "").value or None)
+            base = dataclasses.asdict(LocalizerConfig.from_dict(loc_d))
+            for name, value in base.items():
+                base[name] = self.declare_parameter(f"localizer.{name}", value).value
+            for name, value in list(node_d.items()):
+                node_d[name] = self.declare_parameter(f"node.{name}", value).value
+            self.p = node_d
+            if not node_d["aps_file"]:
+                raise SystemExit(f"{NODE_NAME}: parameter node.aps_file (APS YAML) is required")
+            self.aps = load_aps(node_d["aps_file"])
+            self.loc = OnlineLocalizer(self.aps, str(node_d["mode"]), LocalizerConfig.from_dict(base))
+            self.robot = str(node_d["robot_id"]).lower() or None
+            self.default_sigma = math.radians(float(node_d["default_sigma_deg"]))
+            self.n_other_tx = 0
+            self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, node_d["pose_topic"], 10)
+            self.pub_status = self.create_publisher(String, node_d["status_topic"], 10)
+            topics = [t for t in node_d["bearing_topics"] if t]
+            up = [t for t in node_d["upstream_bearing_topics"] if t]
+            for topic in topics:
+                self.create_subscription(BearingEstimate, topic, self.on_estimate, 500)
+            for topic in up:
+                self.create_subscription(UpstreamBearing, topic, self.on_upstream, 500)
+            self.last_status = None
+            self.create_timer(float(node_d["status_period_s"]), self.publish_status)
+            self.get_logger().info(f"{NODE_NAME}: {node_d['mode']} mode, {len(self.aps)} APs, bearings {topics}, "
+                                   f"upstream {up} -> {node_d['pose_topic']}")
+
+        def _mine(self, txmac: Any) -> bool:
+            if self.robot is None or _mac(txmac) == self.robot:
+                return True
+            self.n_other_tx += 1
+            return False
+
+        def on_estimate(self, msg: Any) -> None:
+            if self._mine(msg.txmac):
+                self.loc.add(_stamp_s(msg.header.stamp), str(msg.rx_id), float(msg.aoa_rad),
+                             float(msg.sigma_aoa_rad), int(msg.seq))
+                self.step()
+
+        def on_upstream(self, msg: Any) -> None:
+            if len(msg.aoa) == 0:
+                self.loc.n_bad += 1
+                return
+            if self._mine(msg.txmac):
+                self.loc.add_index(_stamp_s(msg.header.stamp), int(msg.ap_id), float(msg.aoa[0]),
+                                   self.default_sigma, int(msg.seq))
+                self.step()
+
+        def step(self) -> None:
+            for fix in self.loc.advance():
+                out = PoseWithCovarianceStamped()
+                out.header.stamp.sec = int(math.floor(fix.t))
+                out.header.stamp.nanosec = min(int((fix.t - math.floor(fix.t)) * 1e9), 999_999_999)
+                out.header.frame_id = self.p["frame_id"]
+                pos, cov = pose_msg_fields(fix.xy, fix.cov)
+                out.pose.pose.position.x, out.pose.pose.position.y, out.pose.pose.position.z = pos
+                out.pose.pose.orientation.w = 1.0
+                out.pose.covariance = cov
+                self.pub_pose.publish(out)
+            if self.loc.status != self.last_status:
+                self.publish_status()
+
+        def publish_status(self) -> None:
+            self.last_status = self.loc.status
+            self.pub_status.publish(String(data=self.loc.status))
+
+    rclpy.init(args=argv)
+    try:
+        node = LocalizerNode()
+    except (SystemExit, Exception) as exc:     # bad parameters / APS file: say why, exit non-zero
+        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""The `localizer` ROS 2 node (real process, loopback DDS) and its ROS-free streaming core.
+
+Inputs: AP-side bearings of the `kidnapped` scene geometry with heavy-tailed noise (tests/test_kidnapped_sim.py),
+sent as rf_msgs/BearingEstimate (track mode) or upstream rf_msgs/Bearing (snapshot mode).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from kidnapped.config import LocalizerConfig
+from kidnapped.online import OnlineLocalizer
+from ros_helpers import ros_processes, ros_test_node, spin_until  # noqa: F401
+from test_kidnapped_sim import T_KIDNAP_S, _scenario
+
+
+def _write_aps(path, aps):
+    path.write_text(yaml.safe_dump({"aps": [
+        {"id": a.id, "rx_id": a.rx_id, "mac": a.mac, "position": list(a.xy_m), "yaw_deg": math.degrees(a.yaw_rad),
+         "array": "square_0019"} for a in aps]}))
+
+
+def test_online_track_matches_truth_and_drops_repeats():
+    aps, b, truth_at, _, _ = _scenario(0)
+    loc = OnlineLocalizer(aps, "track", LocalizerConfig())
+    outs = []
+    for i, (t, a, aoa, s) in enumerate(zip(b.t, b.ap_index, b.aoa_rad, b.sigma_rad)):
+        if t > 30.0:
+            break
+        assert loc.add(float(t), aps[a].rx_id, float(aoa), float(s), seq=i)
+        assert not loc.add(float(t) + 0.01, aps[a].rx_id, float(aoa), float(s), seq=i)   # sample-and-hold repeat
+        outs += loc.advance()
+    assert loc.n_repeats > 1000 and loc.status == "tracking"
+    t = np.array([o.t for o in outs])
+    assert np.all(np.diff(t) > 0) and len(t) > 0.9 * 30.0 / LocalizerConfig().keyframe_s
+    e = np.linalg.norm(np.array([o.xy for o in outs]) - truth_at(t), axis=1)
+    assert np.median(e) < 0.8
+    assert all(o.cov.shape == (2, 2) and o.cov[0, 0] > 0 for o in outs)
+    assert not loc.add(1.0, "no-such-ap", 0.1, 0.1) and loc.n_unknown_rx == 1
+    assert not loc.add(40.0, aps[0].rx_id, math.nan, 0.1) and loc.n_bad == 1
+
+
+def test_online_reports_lost_after_kidnap():
+    aps, b, _, _, _ = _scenario(1)
+    loc = OnlineLocalizer(aps, "track", LocalizerConfig())
+    statuses = []
+    for t, a, aoa, s in zip(b.t, b.ap_index, b.aoa_rad, b.sigma_rad):
+        if t > T_KIDNAP_S + 10.0:
+            break
+        loc.add(float(t), aps[a].rx_id, float(aoa), float(s))
+        loc.advance()
+        statuses.append((float(t), loc.status))
+    lost_t = [t for t, s in statuses if s == "lost"]
+    assert lost_t and T_KIDNAP_S <= lost_t[0] <= T_KIDNAP_S + 5.0
+    assert statuses[-1][1] == "tracking"
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["track", "snapshot"])
+def test_localizer_node_publishes_pose_and_status(tmp_path, mode, ros_processes):  # noqa: F811
+    rf_msgs = pytest.importorskip("rf_msgs.msg", reason="rf_msgs not built (make setup)")
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from std_msgs.msg import String
+
+    aps, b, truth_at, _, _ = _scenario(2)
+    _write_aps(tmp_path / "aps.yaml", aps)
+    upstream = mode == "snapshot"                      # snapshot mode exercises the upstream rf_msgs/Bearing path
+    topic_param = "node.upstream_bearing_topics:=[/t_up]" if upstream else "node.bearing_topics:=[/t_be]"
+    robot_mac = "02:00:00:00:00:01"
+    if True:  # node process lifetime = this block (stopped by the fixture at teardown)
+        ros_processes(["python", "-m", "kidnapped.node", "--ros-args", "-p", f"node.aps_file:={tmp_path / 'aps.yaml'}",
+               "-p", f"node.mode:={mode}", "-p", topic_param, "-p", "node.pose_topic:=/t_pose",
+               "-p", "node.status_topic:=/t_status", "-p", f"node.robot_id:={robot_mac}"])
+        poses, status = [], []
+        with ros_test_node() as node:
+            node.create_subscription(PoseWithCovarianceStamped, "/t_pose", poses.append, 1000)
+            node.create_subscription(String, "/t_status", lambda m: status.append(m.data), 100)
+            if upstream:
+                pub = node.create_publisher(rf_msgs.Bearing, "/t_up", 1000)
+            else:
+                pub = node.create_publisher(rf_msgs.BearingEstimate, "/t_be", 1000)
+            assert spin_until(node, lambda: pub.get_subscription_count() > 0, 30.0), "localizer did not subscribe"
+            mac = bytes(int(x, 16) for x in robot_mac.split(":"))
+            for i, (t, a, aoa, s) in enumerate(zip(b.t, b.ap_index, b.aoa_rad, b.sigma_rad)):
+                if t > 20.0:
+                    break
+                m = rf_msgs.Bearing() if upstream else rf_msgs.BearingEstimate()
+                m.header.stamp.sec, m.header.stamp.nanosec = int(t), int((t - int(t)) * 1e9)
+                m.txmac, m.seq = mac, i
+                if upstream:
+                    m.ap_id, m.aoa = int(a), [float(aoa)]
+                else:
+                    m.rx_id, m.aoa_rad, m.sigma_aoa_rad = aps[a].rx_id, float(aoa), float(s)
+                    m.aod_rad = m.sigma_aod_rad = math.nan
+                pub.publish(m)
+                if i % 20 == 0:
+                    node.executor.spin_once(timeout_sec=0.01)
+            assert spin_until(node, lambda: len(poses) > 40 and "tracking" in status, 30.0), \
+                f"{len(poses)} poses, status {status[-3:]}"
+            spin_until(node, lambda: False, 0.5)
+    p = poses[-1]
+    assert p.header.frame_id == "map"
+    t = np.array([q.header.stamp.sec + 1e-9 * q.header.stamp.nanosec for q in poses])
+    xy = np.array([[q.pose.pose.position.x, q.pose.pose.position.y] for q in poses])
+    e = np.linalg.norm(xy - truth_at(t), axis=1)
+    assert np.median(e[t > 5.0]) < 1.0
+    assert 0 < p.pose.covariance[0] < 4.0 and 0 < p.pose.covariance[7] < 4.0
+    assert p.pose.covariance[35] == pytest.approx(math.pi ** 2)      # yaw not observable from AP-side bearings
+    assert status[0] in ("waiting", "tracking")
