@@ -20,6 +20,7 @@ YAML form (``ArrayGeometry.from_yaml``)::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,7 @@ class ArrayGeometry:
     def n_antennas(self) -> int:
         return int(self.positions_m.shape[0])
 
-    @property
+    @cached_property
     def is_linear(self) -> bool:
         """True when all antennas lie on one line (then ``θ`` and its mirror are ambiguous)."""
         if self.n_antennas < 3:
@@ -57,7 +58,7 @@ class ArrayGeometry:
         centred = self.positions_m - self.positions_m.mean(axis=0)
         return bool(np.linalg.matrix_rank(centred, tol=1e-9) <= 1)
 
-    @property
+    @cached_property
     def is_y_axis_linear(self) -> bool:
         """True for a linear array along the y axis, which resolves the front half-plane ``[−π/2, π/2]``."""
         return self.is_linear and bool(np.allclose(self.positions_m[:, 0], self.positions_m[0, 0]))
