@@ -9,10 +9,12 @@ mapper:                      # maps 1:1 onto iot_mapping.mapper.MapperConfig
   sigma_floor_deg: 2.0       # lower bound on a bearing's sigma
   max_starts: 12             # multi-start: ray-pair intersections tried
   array_yaw_offset_deg: 0.0  # robot array yaw relative to the body +x
-node:
-  robot_id: ""               # rx_id of the robot's receiver (required)
-  bearing_topic: /bearing    # rf_msgs/Bearing from the robot-side bearing node
-  pose_topic: /pose          # geometry_msgs/PoseStamped (SLAM output or localization)
-  marker_topic: ~/devices    # visualization_msgs/MarkerArray out
-  frame_id: map
-  update_period_s: 2.0       # re-triangulate all devices this often
+node:                        # ROS-only parameters of the `iot_mapper` node (apps/iot_mapping/node.py)
+  robot_id: ""               # rx_id of the robot's receiver (required); other receivers' bearings are dropped
+  bearing_topic: /bearing_estimate   # rf_msgs/BearingEstimate from the robot-side bearing node
+  pose_topic: /pose          # robot pose in the map frame (SLAM output or localization)
+  pose_type: pose_cov        # pose_cov = geometry_msgs/PoseWithCovarianceStamped | odometry = nav_msgs/Odometry
+  marker_topic: ~/devices    # visualization_msgs/MarkerArray out: spheres, 2-sigma ellipses, MAC labels
+  frame_id: map              # frame of the markers
+  update_period_s: 2.0       # re-triangulate all devices and publish this often (s)
+  max_bearings: 200000       # bearing buffer cap (oldest 10 % dropped beyond it)
