@@ -76,7 +76,8 @@ def test_iot_map_median_error_and_unresolved(tmp_path, seed):
     assert 6.0 <= median_err_deg <= 8.5                      # the real data's error level
     rc = wiros_main(["iot-map", "--poses", str(tmp_path / "poses.csv"), "--bearings", str(tmp_path / "bearings.csv"),
                      "--robot-id", robot_id, "--out", str(tmp_path / "devices.csv"),
-                     "--report", str(tmp_path / "report.html"), "--truth", str(tmp_path / "truth.csv")])
+                     "--report", str(tmp_path / "report.html"), "--truth", str(tmp_path / "truth.csv"),
+                     "--scene", str(SCENE)])
     assert rc == 0
     with open(tmp_path / "devices.csv", newline="") as fh:
         rows = {r["mac"]: r for r in csv.DictReader(fh)}

@@ -15,6 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="DEVICES CSV mac,x,y,sigma_x,sigma_y,n_bearings,status")
     p.add_argument("--report", default=None, help="HTML report path")
     p.add_argument("--truth", default=None, help="optional truth CSV mac,x,y (drawn in the report)")
+    p.add_argument("--scene", default=None, help="simulator scene name or YAML: its walls are drawn in the report")
     p.add_argument("--config", default=None, help="iot mapper YAML (default: wiros/config/iot_mapper.yaml)")
     p.set_defaults(func=run)
 
@@ -40,7 +41,12 @@ def run(args: argparse.Namespace) -> int:
         if args.truth:
             with open(args.truth, newline="") as fh:
                 truth = {r["mac"].lower(): (float(r["x"]), float(r["y"])) for r in csv.DictReader(fh)}
-        write_report(args.report, poses, devices, truth)
+        walls = None
+        if args.scene:
+            from wiros.sim.scene import Scene
+
+            walls = [(w.p0, w.p1) for w in Scene.load(args.scene).walls]
+        write_report(args.report, poses, devices, truth, walls)
     n_ok = sum(d.status == "ok" for d in devices)
     print(f"wiros iot-map: {n_ok} resolved, {len(devices) - n_ok} unresolved -> {args.out}")
     return 0
