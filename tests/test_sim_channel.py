@@ -9,6 +9,7 @@ from wiros.csi.channels import correct_subband_rotation, subcarrier_frequencies_
 from wiros.csi.frames import assemble
 from wiros.csi.nexmon import decode_datagram
 from wiros.sim import ImpairmentConfig, PropagationPath, Scene, Simulator, csi_from_paths
+from wiros.sim.channel import PathBatch, channel_chains, channel_matrices
 
 
 def test_csi_from_paths_matches_per_path_sum():
@@ -93,3 +94,27 @@ def test_subband_rotation_is_applied_and_undone():
     h_off = sim_off.frames("rx", 0, 0.1)[0].csi
     assert np.allclose(h_on[:64], -h_off[:64]) and np.allclose(h_on[64:], h_off[64:])
     assert np.allclose(correct_subband_rotation(h_on, 80), h_off)
+
+
+@pytest.mark.parametrize("n_freqs", [256, 20])        # geometric-series path and the direct (non-uniform) path
+def test_batched_channels_match_per_path_sum_per_frame(n_freqs):
+    rng = np.random.default_rng(8)
+    n_frames, n_paths = 37, 6                          # not a multiple of the synthesis chunk
+    valid = rng.uniform(size=(n_frames, n_paths)) < 0.7
+    gain = np.where(valid, rng.normal(size=(n_frames, n_paths)) + 1j * rng.normal(size=(n_frames, n_paths)), 0)
+    delay = np.where(valid, rng.uniform(5e-9, 2e-7, (n_frames, n_paths)), 0)
+    aoa = np.where(valid, rng.uniform(-np.pi, np.pi, (n_frames, n_paths)), 0)
+    aod = np.where(valid, rng.uniform(-np.pi, np.pi, (n_frames, n_paths)), 0)
+    batch = PathBatch(gain, delay, aoa, aod, np.ones(n_paths, int), valid)
+    rx, tx = preset("square_0019"), preset("rtac86u_ula")
+    f = subcarrier_frequencies_hz(42, 80)[:n_freqs] if n_freqs == 256 else np.sort(rng.uniform(5.1e9, 5.3e9, n_freqs))
+    h = channel_matrices(batch, rx.positions_m, tx.positions_m[:3], f)
+    chains = channel_chains(batch, rx.positions_m, tx.positions_m[:3], f)
+    assert h.shape == (n_frames, len(f), 4, 3) and np.array_equal(h, chains.transpose(0, 3, 1, 2))
+    for i in range(n_frames):
+        paths = batch.frame(i)
+        ref = sum((g * np.exp(-2j * np.pi * f * d)[:, None, None] * steering_vector(rx.positions_m, a, f)[:, :, None]
+                   * steering_vector(tx.positions_m[:3], b, f)[:, None, :]
+                   for g, d, a, b in zip(paths.gain, paths.delay_s, paths.aoa_rad, paths.aod_rad)),
+                  np.zeros((len(f), 4, 3), complex))
+        assert np.max(np.abs(h[i] - ref)) <= 1e-8 * max(np.max(np.abs(ref)), 1e-30)

@@ -118,3 +118,38 @@ def test_bad_scene_files(tmp_path, text, problem):
 def test_missing_scene_file(tmp_path):
     with pytest.raises(SceneError, match="not found"):
         Scene.load(tmp_path / "none.yaml")
+
+
+def test_window_batch_equals_frames_generated_one_by_one():
+    sim = Simulator(Scene.from_dict(SCENE), seed=9)
+    batch = sim.frames("robot", 0.0, 1.0)                    # moving receiver: traced per frame in one pass
+    assert len(batch) > 10 and len({f.tx_id for f in batch}) == 2
+    for f in batch:
+        one = sim.frame("robot", f.tx_id, f.t, f.seq)
+        assert (one.t, one.tx_id, one.rssi_dbm, one.phy_status) == (f.t, f.tx_id, f.rssi_dbm, f.phy_status)
+        assert f.csi.shape == one.csi.shape and f.csi.flags.c_contiguous
+        assert np.allclose(f.csi, one.csi, rtol=0, atol=1e-12 * np.abs(one.csi).max())
+
+
+def test_streaming_windows_match_one_shot_windows(monkeypatch):
+    """Short windows are served from a look-ahead batch; state changes between windows must invalidate it."""
+    from wiros.sim import engine
+
+    def run(lookahead_s: float) -> list:
+        monkeypatch.setattr(engine, "LOOKAHEAD_S", lookahead_s)
+        sim = Simulator(Scene.from_dict(SCENE), seed=3)
+        sim.set_transmit("ap1", 200)
+        t, out = 0.0, []
+        changes = {10: lambda: sim.tune("robot", 36, 80, core_mask=0b0110), 18: lambda: sim.set_transmit("phone", 0),
+                   26: lambda: sim.impairments.reset("ap1"),    # what the virtual router does for a rebooted beacon
+                   34: lambda: sim.reset("robot"), 42: lambda: sim.set_transmit("phone", 50, nss=1)}
+        for step in range(50):
+            w = (0.02, 0.0, 0.013, 0.02, 0.031)[step % 5]      # every change lands inside a look-ahead batch
+            out.append(sim.datagrams("robot", t, t + w))
+            t += w
+            changes.get(step, lambda: None)()
+        return out
+
+    streamed, one_shot = run(0.25), run(0.0)
+    assert sum(map(len, one_shot)) > 1000
+    assert streamed == one_shot

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from wiros.convention import SPEED_OF_LIGHT_M_S
-from wiros.sim.multipath import Segments, to_path_arrays, trace
+from wiros.sim.multipath import Segments, to_path_arrays, to_path_batch, trace, trace_batch
 
 
 def segs(*walls, refl=-0.5, att=0.0):
@@ -63,3 +63,42 @@ def test_second_order_in_a_corner():
             img = np.array([10 - img[0], img[1]]) if w == 1 else np.array([img[0], 4 - img[1]])
         assert p.length_m == pytest.approx(np.linalg.norm(np.array([4.0, 0.0]) - img))
         assert p.amplitude == pytest.approx(0.25)
+
+
+def _room_with_partition() -> Segments:
+    # a 6 x 4 room (reflecting, lossy outer walls) with a lossy reflecting partition and a pillar
+    p0 = np.array([[0, 0], [6, 0], [6, 4], [0, 4], [3, 1], [4.5, 2.5]], dtype=float)
+    p1 = np.array([[6, 0], [6, 4], [0, 4], [0, 0], [3, 3], [4.5, 3.2]], dtype=float)
+    return Segments(p0, p1, np.array([-0.6, -0.5, -0.4, -0.7, -0.3, 0.0]), np.array([10, 10, 10, 10, 6, 12.0]))
+
+
+def test_reflecting_lossy_wall_does_not_attenuate_its_own_bounce():
+    s = _room_with_partition()
+    paths = trace([1, 2], [2, 2.5], s, max_order=1)
+    by_walls = {p.walls: p for p in paths}
+    # bounce off the partition (wall 4): only its reflection coefficient, no 6 dB for touching it
+    assert by_walls[(4,)].amplitude == pytest.approx(-0.3)
+    # a link through the partition loses its 6 dB
+    assert trace([1, 2], [5, 2], s, max_order=0)[0].amplitude == pytest.approx(10 ** (-6 / 20))
+
+
+def test_batch_trace_equals_tracing_each_pose():
+    s = _room_with_partition()
+    rng = np.random.default_rng(4)
+    tx = rng.uniform([0.2, 0.2], [5.8, 3.8], (40, 2))
+    rx = np.broadcast_to(np.array([5.0, 1.0]), (40, 2))
+    tx[7] = rx[7]                                    # coincident ends: no LoS for that pose only
+    tx_yaw, rx_yaw = rng.uniform(-3, 3, 40), 0.4
+    batch = trace_batch(tx, rx, s)
+    pb = to_path_batch(batch, tx_yaw, rx_yaw, 5.21e9)
+    assert not batch.valid[7, list(batch.order).index(0)] and batch.valid[:7, 0].all()
+    for i in range(40):
+        single = trace(tx[i], rx[i], s)
+        assert [p.walls for p in batch.paths(i)] == [p.walls for p in single]
+        for a, b in zip(batch.paths(i), single):
+            assert np.array_equal(a.vertices, b.vertices) and a.amplitude == b.amplitude
+        ref, got = to_path_arrays(single, tx_yaw[i], rx_yaw, 5.21e9), pb.frame(i)
+        for name in ("gain", "delay_s", "aoa_rad", "aod_rad", "order"):
+            assert np.array_equal(getattr(ref, name), getattr(got, name)), name
+    # invalid entries carry nothing into a channel
+    assert np.all(pb.gain[~pb.valid] == 0)

@@ -59,6 +59,7 @@ def _freqs(centre: int, bw_mhz: int) -> np.ndarray:
 MAX_FRAMES_PER_CALL = 200_000
 BATCH_FRAMES = 16            # frames of one link generated per vectorised pass (bounds the temporaries)
 CHANNEL_CACHE_SIZE = 256     # clean channels of static links kept
+LOOKAHEAD_S = 0.25           # datagrams(): short streaming windows are generated this far ahead
 
 
 @dataclass
@@ -156,6 +157,7 @@ class Simulator:
         self._path_cache: dict[tuple, PathArrays] = {}
         self._channel_cache: dict[tuple, np.ndarray] = {}
         self._plan: TracePlan | None = None
+        self._ahead: dict[str, tuple] = {}        # receiver -> (state token, t0, t1, datagram groups)
         self._tx_offsets: dict[tuple[str, float], float] = {}
 
     # radios and poses ------------------------------------------------------------------------------------------
@@ -300,18 +302,26 @@ class Simulator:
             got = self._tx_offsets[(radio_id, rate)] = float(rng.uniform(0.0, 1.0 / rate))
         return got
 
-    def _schedule(self, radio_id: str, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
-        """Times ``t_i = t_0 + i / rate`` and sequence-control fields of a radio's transmissions in [t0, t1)."""
+    def _index_range(self, radio_id: str, t0: float, t1: float) -> tuple[int, int]:
+        """Indices ``i0 <= i < i1`` of a radio's transmissions in [t0, t1)."""
         rate = self._tx[radio_id][0]
         if rate <= 0:
-            return np.zeros(0), np.zeros(0, dtype=np.int64)
+            return 0, 0
         off = self._tx_offset(radio_id, rate)
         i0 = max(0, math.ceil((t0 - off) * rate - 1e-9))
-        i1 = math.ceil((t1 - off) * rate - 1e-9)
+        i1 = max(i0, math.ceil((t1 - off) * rate - 1e-9))
         if i1 - i0 > MAX_FRAMES_PER_CALL:
             raise ParameterError(f"window [{t0}, {t1}) holds {i1 - i0} frames of {radio_id}; ask for shorter windows")
-        i = np.arange(i0, max(i0, i1), dtype=np.int64)
-        return off + i / rate, (i % 4096) << 4
+        return i0, i1
+
+    def _schedule(self, radio_id: str, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """Times ``t_i = t_0 + i / rate`` and sequence-control fields of a radio's transmissions in [t0, t1)."""
+        i0, i1 = self._index_range(radio_id, t0, t1)
+        if i1 == i0:
+            return np.zeros(0), np.zeros(0, dtype=np.int64)
+        rate = self._tx[radio_id][0]
+        i = np.arange(i0, i1, dtype=np.int64)
+        return self._tx_offset(radio_id, rate) + i / rate, (i % 4096) << 4
 
     def transmissions(self, t0: float, t1: float) -> list[tuple[float, str, int]]:
         """Every transmission ``(t, radio_id, seq)`` with ``t0 <= t < t1``, time-ordered."""
@@ -424,24 +434,43 @@ class Simulator:
 
     def datagrams(self, receiver: str, t0: float, t1: float) -> list[tuple[float, bytes]]:
         """Nexmon payloads ``(t, payload)`` that ``receiver``'s router emits for frames in ``[t0, t1)``: the frames
-        in time order, each as its (core, stream) datagrams ``DATAGRAM_SPACING_S`` apart."""
-        tun = self.tuning(receiver)
+        in time order, each as its (core, stream) datagrams ``DATAGRAM_SPACING_S`` apart.
+
+        Streaming: a window shorter than ``LOOKAHEAD_S`` is generated ``LOOKAHEAD_S`` ahead, and the following
+        windows are served from that batch while nothing that shapes the frames changed (the receiver's tuning, any
+        transmit settings, an impairment reset). The output is the same as generating each window on its own."""
+        rr = self.radio(receiver)
+        tun = self.tuning(rr.id)
+        if not t1 >= t0:
+            raise ParameterError(f"bad window [{t0}, {t1})")
+        if t1 - t0 >= LOOKAHEAD_S:
+            self._ahead.pop(rr.id, None)
+            return _flatten(self._datagram_groups(rr, tun, t0, t1), self, t0, t1)
+        token = (tun, tuple(self._tx.items()), self.impairments.generation, self.max_order)
+        ahead = self._ahead.get(rr.id)
+        if ahead is None or ahead[0] != token or not (ahead[1] <= t0 and t1 <= ahead[2]):
+            ahead = self._ahead[rr.id] = (token, t0, t0 + LOOKAHEAD_S,
+                                          self._datagram_groups(rr, tun, t0, t0 + LOOKAHEAD_S))
+        return _flatten(ahead[3], self, t0, t1)
+
+    def _datagram_groups(self, rr: Radio, tun: Tuning, t0: float, t1: float
+                         ) -> dict[str, tuple[int, list[tuple[float, list[tuple[float, bytes]]]]]]:
+        """Per heard transmitter: its first transmission index in [t0, t1) and each frame's ``(t, datagrams)``."""
         cores, streams = mask_bits(tun.core_mask), mask_bits(tun.nss_mask)
-        per_frame: list[tuple[float, str, list[tuple[float, bytes]]]] = []
-        n_tx = 0
-        for tr, t, seq, h, rssi, status in self._heard_batches(receiver, t0, t1):
-            n_tx += 1
+        out: dict[str, tuple[int, list]] = {}
+        for tr, t, seq, h, rssi, status in self._heard_batches(rr.id, t0, t1):
+            if tr.id not in out:
+                out[tr.id] = (self._index_range(tr.id, t0, t1)[0], [])
+            groups = out[tr.id][1]
             payloads = encode_frames(h, mac=tr.mac, seq=seq, chanspec=tun.chanspec, rssi_dbm=rssi,
                                      phy_status=status, cores=cores, streams=streams)
-            nd = len(payloads) // len(t) if len(t) else 0
+            nd = len(payloads) // len(t)
             if nd == 0:
+                groups.extend((ti, []) for ti in t.tolist())
                 continue
             times = (t[:, None] + np.arange(nd) * DATAGRAM_SPACING_S).tolist()
-            per_frame.extend((ti[0], tr.id, list(zip(ti, payloads[i * nd:(i + 1) * nd])))
-                             for i, ti in enumerate(times))
-        if n_tx > 1:
-            per_frame.sort(key=lambda x: (x[0], x[1]))
-        return [d for _, _, group in per_frame for d in group]
+            groups.extend((ti[0], list(zip(ti, payloads[i * nd:(i + 1) * nd]))) for i, ti in enumerate(times))
+        return out
 
     def scan(self, receiver: str, t: float = 0.0) -> list[ScanResult]:
         """Access points ``receiver`` can see, strongest first (RSSI from the traced channel, 20 MHz beacons)."""
@@ -459,6 +488,17 @@ class Simulator:
             _, ch, bw, _ = self._tx[ap.id]
             out.append(ScanResult(ap.ssid, ap.mac, rssi, int(round(noise_dbm)), ch, bw))
         return sorted(out, key=lambda s: -s.rssi_dbm)
+
+
+def _flatten(groups: dict[str, tuple[int, list]], sim: Simulator, t0: float, t1: float) -> list[tuple[float, bytes]]:
+    """The datagrams of the frames in [t0, t1) of :meth:`Simulator._datagram_groups` output, frames time-ordered."""
+    picked = []
+    for rid, (first, frames) in groups.items():
+        i0, i1 = sim._index_range(rid, t0, t1)
+        picked.extend((t, rid, g) for t, g in frames[max(0, i0 - first):max(0, i1 - first)])
+    if len(groups) > 1:
+        picked.sort(key=lambda x: (x[0], x[1]))
+    return [d for _, _, g in picked for d in g]
 
 
 __all__ = ["GroundTruth", "ScanResult", "SimFrame", "Simulator", "Tuning"]

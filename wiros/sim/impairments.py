@@ -155,6 +155,7 @@ class Impairments:
         self.config = config or ImpairmentConfig()
         self.seed = int(seed)
         self._resets: dict[str, int] = {}
+        self.generation = 0          # bumped by every reset (lets callers know cached frames went stale)
         self._offsets: dict[tuple, ChainOffsets] = {}
         self._nulls: dict[int, np.ndarray] = {}
         self._factors: dict[tuple, tuple[ChainOffsets, np.ndarray]] = {}
@@ -164,6 +165,7 @@ class Impairments:
         """Simulate a reboot of ``radio_id``: its per-chain offsets are re-drawn on every channel."""
         self._resets[radio_id] = self._resets.get(radio_id, 0) + 1
         self._offsets = {k: v for k, v in self._offsets.items() if k[0] != radio_id}
+        self.generation += 1
 
     def reset_count(self, radio_id: str) -> int:
         return self._resets.get(radio_id, 0)

@@ -128,8 +128,8 @@ class TracePlan:
         self._refl = refl if self.max_order >= 1 else refl[:0]
         w = self._refl.size
         first, second = np.meshgrid(np.arange(w), np.arange(w), indexing="ij")
-        mask = first != second
-        self._first, self._second = (first[mask], second[mask]) if self.max_order >= 2 else (first[:0, 0],) * 2
+        mask = (first != second) & (self.max_order >= 2)
+        self._first, self._second = first[mask], second[mask]
         walls: list[tuple[int, ...]] = [()]
         walls += [(int(r),) for r in self._refl]
         walls += [(int(self._refl[i]), int(self._refl[j])) for i, j in zip(self._first, self._second)]
