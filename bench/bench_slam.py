@@ -6,6 +6,12 @@ drifting odometry, two-way bearings at 2 Hz per AP with ~7° median heavy-tailed
 bench/RESULTS.md. Target: median update < 10 ms at 2,000 keyframes.
 
     .venv/bin/python bench/bench_slam.py [--laps 5] [--seed 0] [--no-write]
+
+Accuracy on the simulator's own ``slam`` scene (its geometry and odometry drift; bearings = the true AoA/AoD of
+every simulated frame from truth_*.csv plus the same heavy-tailed error, not CSI-estimated)::
+
+    .venv/bin/wiros sim slam --out /tmp/simslam --duration 210
+    .venv/bin/python bench/bench_slam.py --sim-dir /tmp/simslam [--no-aod]
 """
 
 from __future__ import annotations
@@ -32,8 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--relin-threshold", type=float, default=None, help="override SlamConfig.relinearize_threshold")
     ap.add_argument("--relin-skip", type=int, default=None, help="override SlamConfig.relinearize_skip")
+    ap.add_argument("--sim-dir", default=None, help="evaluate on a `wiros sim slam` output directory instead")
+    ap.add_argument("--no-aod", action="store_true", help="with --sim-dir: AoA only (no two-way AoD)")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
+    if args.sim_dir:
+        return sim_dir_eval(args, argv)
     run = make_run(args.seed, loops=args.laps)
     aps = [ApSpec(a.id, a.rx_id, a.mac, array_linear=a.array_linear) for a in run.aps]
     cfg = SlamConfig()
@@ -79,6 +89,53 @@ def main(argv: list[str] | None = None) -> int:
                      f"gtsam {version('gtsam')} (2 shared cores)\n\n" + "".join(f"- {s}\n" for s in lines) +
                      f"- target median update < 10 ms at 2,000 keyframes: {'PASS' if ok else 'FAIL'}\n")
     return 0 if ok else 1
+
+
+def sim_dir_eval(args: argparse.Namespace, argv: list[str] | None) -> int:
+    from wiros.sim.motion import Trajectory, read_pose_csv
+    from wiros_slam import read_aps_yaml, read_odom_csv
+    from wiros_slam.synthetic import bearings_from_sim_truth
+
+    d = Path(args.sim_dir)
+    scene = __import__("yaml").safe_load((d / "captures.yaml").read_text())
+    robot = next(c for c in scene["captures"] if c["radio"] == "robot")
+    robot_rx = robot["rx_id"]
+    aps = read_aps_yaml(d / "aps.yaml")
+    truth_xy = {a.id: a.xy_m for a in aps}
+    for a in aps:                                   # the back end never sees the true AP positions
+        a.xy_m, a.yaw_rad = None, None
+    radios = __import__("yaml").safe_load((d / "truth.yaml").read_text())["radios"]
+    robot_mac = next(r["mac"] for r in radios if r["id"] == robot["radio"])
+    bearings = bearings_from_sim_truth(str(d), robot_rx, robot_mac, seed=args.seed, use_aod=not args.no_aod)
+    odom = read_odom_csv(d / "odom.csv")
+    t, p = read_pose_csv(d / "poses.csv")
+    truth = Trajectory(t, p)
+    be = SlamBackend(aps, robot_rx, robot_mac, SlamConfig())
+    bi = 0
+    for row in odom:
+        while bi < len(bearings) and bearings[bi].t <= row[0]:
+            be.add_bearing(bearings[bi])
+            bi += 1
+        be.add_odometry(*map(float, row))
+    be.flush()
+    kt, kp = be.keyframes()
+    ate = ate_rmse_m(kt, kp[:, :2], truth)
+    ate_odom = ate_rmse_m(odom[:, 0], odom[:, 1:3], truth)
+    est = be.ap_estimates()
+    errs = {k: float(np.linalg.norm(v[0] - truth_xy[k])) for k, v in est.items()}
+    ut = np.asarray(be.update_times_s) * 1e3
+    line = (f"sim scene {scene['scene']} ({d}), {'AoA only' if args.no_aod else 'AoA + AoD (two-way)'}: "
+            f"{len(bearings)} bearings, {len(kt)} keyframes, path {truth.length_m:.0f} m; ATE {ate:.2f} m vs "
+            f"odometry {ate_odom:.2f} m (x{ate_odom / ate:.1f}); APs {len(est)}/{len(aps)}, median AP error "
+            f"{np.median(list(errs.values())):.2f} m; median update {np.median(ut):.2f} ms")
+    print(line)
+    if not args.no_write:
+        cmd = " ".join(["bench/bench_slam.py", *(argv if argv is not None else sys.argv[1:])])
+        with open(RESULTS, "a") as fh:
+            fh.write(f"\n## SLAM accuracy on the simulator's scene, {datetime.date.today().isoformat()}\n\n"
+                     f"Command: `.venv/bin/wiros sim slam --out {d} --duration {scene['duration_s']:g}` then "
+                     f"`.venv/bin/python {cmd}`\n\n- {line}\n")
+    return 0
 
 
 if __name__ == "__main__":

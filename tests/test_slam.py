@@ -191,3 +191,19 @@ def test_heading_bias_is_estimated():
     true_bias = OdometryNoise().heading_bias_rad_per_m       # what make_run's odometry uses
     assert true_bias > 0
     assert be.heading_bias_rad_per_m() == pytest.approx(true_bias, abs=0.4 * true_bias)
+
+
+def test_bearings_from_sim_truth_classifies_both_sides(tmp_path):
+    from wiros_slam.synthetic import bearings_from_sim_truth
+
+    (tmp_path / "truth_robot.csv").write_text("t,tx_mac,seq,aoa_rad,aod_rad,distance_m\n"
+                                              + "".join(f"{i * 0.1},02:00:00:00:01:01,{i},0.5,1.0,5\n" for i in range(200)))
+    (tmp_path / "truth_ap1.csv").write_text("t,tx_mac,seq,aoa_rad,aod_rad,distance_m\n"
+                                            + "".join(f"{i * 0.1},02:00:00:00:00:01,{i},-0.5,0.2,5\n" for i in range(200))
+                                            + "0.0,02:00:00:00:01:02,0,0.0,0.0,9\n")   # another AP: not the robot
+    b = bearings_from_sim_truth(str(tmp_path), "robot", "02:00:00:00:00:01", seed=1)
+    assert len(b) == 400 and all(x.aod_rad is not None for x in b)
+    rob = np.array([x.aoa_rad for x in b if x.rx_id == "robot"])
+    err = np.abs(rob - 0.5)
+    assert 0.05 < np.median(err) < 0.2 and np.mean(err > 0.5) > 0.03      # ~7° median with a heavy tail
+    assert {x.txmac for x in b if x.rx_id == "ap1"} == {"02:00:00:00:00:01"}

@@ -23,6 +23,7 @@ from wiros.convention import fold_to_front, wrap_angle
 
 INLIER_Z = 3.0
 CAUCHY_C = 2.5
+AMBIGUITY_RATIO = 0.8   # AP-side-only init: second-best distinct hypothesis must score below this x best
 
 
 @dataclass(frozen=True)
@@ -176,18 +177,23 @@ def init_ap_pose(robot_xy_m: np.ndarray, robot_world_dir_rad: np.ndarray, robot_
                          ap_array_linear) if have_yaw else 0.0
     elif have_yaw and not ap_array_linear and len(ap_pts) >= 5:
         # AP-side only: for each yaw the AP lies on the lines through the robot with direction yaw + θ + π.
-        best = None
+        cands = []
         for yaw in np.deg2rad(np.arange(-180.0, 180.0, 5.0)):
             dirs = np.asarray(wrap_angle(yaw + ap_loc + np.pi))
             c = _ransac_point(ap_pts, dirs, ap_sig, n_trials=60)
             if c is None:
                 continue
             z = np.abs(np.asarray(wrap_angle(np.arctan2(c[1] - ap_pts[:, 1], c[0] - ap_pts[:, 0]) - dirs))) / ap_sig
-            score = float(np.sum(1.0 / (1.0 + (z / CAUCHY_C) ** 2)))
-            if best is None or score > best[0]:
-                best = (score, c, float(yaw))
-        if best is None:
+            cands.append((float(np.sum(1.0 / (1.0 + (z / CAUCHY_C) ** 2))), c, float(yaw)))
+        if not cands:
             return None
+        cands.sort(key=lambda e: -e[0])
+        best = cands[0]
+        # Reject an ambiguous geometry (e.g. an AP right on the robot's line of travel): a distinct pose (another
+        # yaw, >30° away) must not explain the bearings almost as well.
+        for score, c, yaw in cands[1:]:
+            if abs(wrap_angle(yaw - best[2])) > np.deg2rad(30.0) and score > AMBIGUITY_RATIO * best[0]:
+                return None
         xy, yaw0 = best[1], best[2]
     else:
         return None

@@ -98,6 +98,7 @@ class SlamConfig:
     init_min_parallax_rad: float = np.deg2rad(30.0)
     init_max_sigma_m: float = 0.75
     init_min_inlier_frac: float = 0.7
+    init_max_obs: int = 400                # the initialisation uses at most about this many buffered bearings
     init_every: int = 10                   # retry the AP initialisation every this many new buffered bearings
     ap_weak_prior_sigma_xy_m: float = 20.0
     ap_weak_prior_sigma_yaw_rad: float = np.pi
@@ -379,7 +380,8 @@ class SlamBackend:
                 ap.buffer.append(o)
                 ap.n_since_try += 1
                 self.stats["buffered"] += 1
-        if not ap.initialised and ap.n_since_try >= self.cfg.init_every:
+        # retry every init_every new bearings, but no more often than every 10 % of the buffer (bounded cost)
+        if not ap.initialised and ap.n_since_try >= max(self.cfg.init_every, len(ap.buffer) // 10):
             ap.n_since_try = 0
             self._try_init(ap)
 
@@ -450,8 +452,9 @@ class SlamBackend:
         return True
 
     def _try_init(self, ap: _ApState) -> None:
-        rob = [o for o in ap.buffer if o.robot_side]
-        aps = [o for o in ap.buffer if not o.robot_side]
+        step = max(1, len(ap.buffer) // self.cfg.init_max_obs)      # bounded cost: an even subsample
+        rob = [o for o in ap.buffer[::step] if o.robot_side]
+        aps = [o for o in ap.buffer[::step] if not o.robot_side]
         if len(ap.buffer) < self.cfg.init_min_bearings and not (self.cfg.use_ap_priors and ap.spec.xy_m is not None):
             return
 

@@ -122,3 +122,37 @@ def ate_rmse_m(t: np.ndarray, xy: np.ndarray, truth: Trajectory) -> float:
     map frame is fixed by the first pose (the odometry origin), which is the true first pose in the simulator."""
     gt = truth.pose_at(t)[:, :2]
     return float(np.sqrt(np.mean(np.sum((np.asarray(xy) - gt) ** 2, axis=1))))
+
+
+def bearings_from_sim_truth(sim_dir: str, robot_rx_id: str, robot_mac: str, seed: int = 0,
+                            core_sigma_deg: float = 9.2, outlier_frac: float = 0.10,
+                            reported_sigma_deg: float = 9.0, use_aod: bool = True) -> list[Bearing]:
+    """Bearings from a ``wiros sim`` output directory's ``truth_<rx_id>.csv`` files (true AoA/AoD of every
+    simulated frame) plus the heavy-tailed error of :func:`bearing_error_rad`. NOT estimated from the CSI.
+
+    Robot-side rows: ``truth_<robot_rx_id>.csv`` (AoA at the robot; AoD = AoA of the AP's array toward the robot).
+    AP-side rows: the other receivers' files, rows from ``robot_mac`` (AoA at the AP; AoD = the robot's array).
+    """
+    from pathlib import Path
+
+    rng = np.random.default_rng(seed)
+    out: list[Bearing] = []
+    sig = float(np.deg2rad(reported_sigma_deg))
+    for path in sorted(Path(sim_dir).glob("truth_*.csv")):
+        rx_id = path.stem[len("truth_"):]
+        data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+        data = np.atleast_1d(data)
+        if rx_id != robot_rx_id:
+            data = data[np.char.lower(data["tx_mac"].astype(str)) == robot_mac.lower()]
+        n = len(data)
+        if n == 0:
+            continue
+        aoa = wrap_angle(data["aoa_rad"] + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac))
+        aod = wrap_angle(data["aod_rad"] + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac))
+        for i in range(n):
+            out.append(Bearing(t=float(data["t"][i]), rx_id=rx_id, txmac=str(data["tx_mac"][i]).lower(), chan=36,
+                               bw_mhz=80, rssi_dbm=float("nan"), aoa_rad=float(aoa[i]),
+                               aod_rad=float(aod[i]) if use_aod else None, sigma_aoa_rad=sig,
+                               sigma_aod_rad=sig if use_aod else None, seq=int(data["seq"][i])))
+    out.sort(key=lambda b: b.t)
+    return out

@@ -24,6 +24,7 @@ slam:
   init_min_parallax_deg: 30.0    # this many bearings, this much ray parallax,
   init_max_sigma_m: 0.75         # a position sigma below this
   init_min_inlier_frac: 0.7      # and this inlier fraction
+  init_max_obs: 400              # the initialisation uses an even subsample of at most this many buffered bearings
   init_every: 10                 # retry the initialisation every this many new bearings
   ap_weak_prior_sigma_xy_m: 20.0 # weak prior added with each new AP (keeps iSAM2 well posed)
   ap_weak_prior_sigma_yaw_rad: 3.14159
