@@ -12,8 +12,9 @@ Cases (each a fresh window, so nothing is re-used between calls that the simulat
 - router tick: as above at 200 Hz in 20 ms windows, the virtual router's emitter loop (4 frames per call).
 
 Rates are CPU time (``time.process_time``, all threads of this process) because the machine is shared; BLAS is
-pinned to one thread. Best of ``--repeat`` runs. Writes its table into bench/RESULTS.md (replacing the previous
-simulator section) unless ``--no-write``.
+pinned to one thread. Best of ``--repeat`` runs. ``--baseline COMMIT`` also runs the same cases, in a subprocess, on
+the ``wiros`` package of that commit (``git archive`` into a temporary directory) and adds its column.
+Writes its table into bench/RESULTS.md (replacing the previous simulator section) unless ``--no-write``.
 
 Run: .venv/bin/python bench/bench_sim.py
 """
@@ -27,9 +28,14 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse       # noqa: E402
 import datetime       # noqa: E402
+import io             # noqa: E402
+import json           # noqa: E402
 import platform       # noqa: E402
 import re             # noqa: E402
+import subprocess     # noqa: E402
 import sys            # noqa: E402
+import tarfile        # noqa: E402
+import tempfile       # noqa: E402
 import time           # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Callable  # noqa: E402
@@ -37,6 +43,11 @@ from typing import Callable  # noqa: E402
 import numpy as np    # noqa: E402
 
 from wiros.sim import Scene, Simulator  # noqa: E402
+
+try:
+    from wiros.sim.engine import LOOKAHEAD_S  # noqa: E402
+except ImportError:                            # an older wiros measured with --baseline
+    LOOKAHEAD_S = 0.0
 
 ROOM = {"name": "bench", "walls": [{"polygon": [[0, 0], [8, 0], [8, 6], [0, 6]], "reflection": -0.5}],
         "aps": [{"id": "rx", "position": [1, 1], "array": "square_0019", "rate_hz": 0},
@@ -96,21 +107,51 @@ def write_results(text: str, path: Path) -> None:
     path.write_text(new)
 
 
+def baseline(commit: str, repeat: int, n_frames: int) -> list[float]:
+    """The same cases on the ``wiros`` package of ``commit`` (extracted to a temporary directory that a subprocess
+    puts first on its path)."""
+    repo = Path(__file__).resolve().parent.parent
+    archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", commit, "wiros"], check=True,
+                             capture_output=True, timeout=120).stdout
+    with tempfile.TemporaryDirectory() as tree:
+        with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+            tar.extractall(tree, filter="data")
+        env = {**os.environ, "PYTHONPATH": tree}
+        out = subprocess.run([sys.executable, __file__, "--json", "--repeat", str(repeat), "--frames", str(n_frames)],
+                             env=env, check=True, capture_output=True, text=True, timeout=3600).stdout
+    return json.loads(out.strip().splitlines()[-1])["rates"]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3, help="runs per case, best kept")
     ap.add_argument("--frames", type=int, default=2000, help="frames per run")
+    ap.add_argument("--baseline", metavar="COMMIT", help="also measure the wiros package of COMMIT (a 'before' column)")
+    ap.add_argument("--json", action="store_true", help="print the rates as JSON only (used for --baseline)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not update bench/RESULTS.md")
     args = ap.parse_args()
     rows, n_paths = run(args.repeat, args.frames)
-    table = "\n".join(f"| {name} | {r:,.0f} |" for name, r in rows)
+    if args.json:
+        print(json.dumps({"rates": [r for _, r in rows], "paths": n_paths}))
+        return
+    if args.baseline:
+        before = baseline(args.baseline, args.repeat, args.frames)
+        head = f"| case | before ({args.baseline}) | now | speed-up |\n|---|---|---|---|\n"
+        table = "\n".join(f"| {name} | {b:,.0f} | {r:,.0f} | {r / b:.1f}x |" for (name, r), b in zip(rows, before))
+    else:
+        head = "| case | frames per CPU-second |\n|---|---|\n"
+        table = "\n".join(f"| {name} | {r:,.0f} |" for name, r in rows)
+    command = COMMAND + (f" --baseline {args.baseline}" if args.baseline else "")
     text = (f"{SECTION}\n\n"
             f"({datetime.date.today()}, {platform.machine()}, Python {sys.version.split()[0]}, numpy {np.__version__}, "
             f"one BLAS thread) 4x4, 80 MHz, LoS + reflections up to 2nd order in an 8 m x 6 m room "
             f"({n_paths:.1f} paths per frame on average, i.e. LoS + {n_paths - 1:.1f}), all impairments on. "
             f"Frames per CPU-second (`time.process_time`), best of {args.repeat} runs of >= {args.frames} frames:\n\n"
-            f"| case | frames per CPU-second |\n|---|---|\n{table}\n\n"
-            f"Command: `{COMMAND}`\n\n")
+            f"{head}{table}\n\n"
+            f"Target (issue): >= 2,000 frames per CPU-second on one core at LoS + 8 reflections, enough for 10 virtual "
+            f"routers at 200 frames/s; this room has more paths, so it is the harder case. The router-tick row streams "
+            f"short windows, which `Simulator.datagrams` serves from {LOOKAHEAD_S:g} s look-ahead batches.\n\n"
+            f"Command: `{command}`\n\n")
     print(text)
     if not args.no_write:
         write_results(text, Path(__file__).resolve().parent / "RESULTS.md")
