@@ -155,6 +155,9 @@ def _poses(path: Path | None, cache: dict) -> np.ndarray | None:
 
 def _stability(datas: list[_RunData], report: Report, pose_cache: dict) -> list[dict]:
     results = []
+    if not any("stability" in d.run.roles for d in datas):
+        report.note("stability", "no stability run: give a recording of a static transmitter-receiver pair "
+                                 "(minutes to hours; role: stability in a manifest)")
     for d in datas:
         run = d.run
         if "stability" not in run.roles:
@@ -163,8 +166,9 @@ def _stability(datas: list[_RunData], report: Report, pose_cache: dict) -> list[
         if not d.stability or d.n_frames == 0:
             report.note("stability", f"{name}: no usable frames")
             continue
-        if not run.explicit and d.switches is not None and len(d.switches.segments) > 1:
-            report.note("stability", f"{name}: changes channel during the recording (a drive), not used for stability")
+        if not run.explicit and d.switches is not None and len({s.locked_mac for s in d.switches.segments}) > 1:
+            report.note("stability", f"{name}: switches between APs during the recording (a drive), not used for "
+                                     f"stability")
             continue
         key, acc = max(d.stability.items(), key=lambda kv: kv[1].n_frames)
         others = [(k, a.n_frames) for k, a in d.stability.items() if k != key and a.n_frames]
@@ -336,7 +340,7 @@ def _aggregate(rows: list[dict], key) -> dict:
             out[key(r)][kind].append(r["_err"][kind])
     return {k: {kind: error_stats(np.concatenate(v) if v else np.zeros(0)) for kind, v in d.items()}
             | {"_err": {kind: np.concatenate(v) if v else np.zeros(0) for kind, v in d.items()}}
-            for k, d in sorted(out.items(), key=lambda kv: kv[0])}
+            for k, d in sorted(out.items(), key=lambda kv: [int(x) if x.isdigit() else x for x in kv[0].split('/')])}
 
 
 def _switching(datas: list[_RunData], report: Report, pose_cache: dict) -> list[dict]:
