@@ -40,10 +40,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--aps-out", default=None, help="output APS_EST.yaml")
     p.add_argument("--all-poses", action="store_true", help="write every odometry pose, corrected, not keyframes")
     p.add_argument("--use-ap-priors", action="store_true", help="use APS.yaml positions/yaws as priors")
-    p.add_argument("--robust", choices=("cauchy", "huber", "none"), default="cauchy")
-    p.add_argument("--min-rssi", type=float, default=-95.0, help="drop bearings weaker than this (dBm)")
-    p.add_argument("--kf-dist", type=float, default=0.5, help="keyframe distance (m)")
-    p.add_argument("--robot-mount-yaw-deg", type=float, default=0.0, help="robot array yaw on the base (deg)")
+    p.add_argument("--config", default=None,
+                   help="parameter YAML (section slam), default wiros/config/slam_node.yaml; flags below override it")
+    p.add_argument("--robust", choices=("cauchy", "huber", "none"), default=None)
+    p.add_argument("--min-rssi", type=float, default=None, help="drop bearings weaker than this (dBm)")
+    p.add_argument("--kf-dist", type=float, default=None, help="keyframe distance (m)")
+    p.add_argument("--robot-mount-yaw-deg", type=float, default=None, help="robot array yaw on the base (deg)")
     p.add_argument("--robot-array", default=None, help="robot array preset/YAML (a linear one enables twin handling)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     p.set_defaults(func=run)
@@ -55,15 +57,24 @@ def run(args: argparse.Namespace) -> int:
     from wiros.arrays import load_array
     from wiros.bearing.io import read_bearings_csv
     from wiros.factors import ArrayMount
-    from wiros_slam import SlamBackend, SlamConfig, read_aps_yaml, read_odom_csv, write_aps_yaml, write_traj_csv
+    from wiros_slam import SlamBackend, read_aps_yaml, read_odom_csv, write_aps_yaml, write_traj_csv
+    from wiros_slam.config import load_config
 
     odom = read_odom_csv(args.odom)
     bearings = sorted(read_bearings_csv(args.bearings), key=lambda b: b.t)
     aps = read_aps_yaml(args.aps)
-    cfg = SlamConfig(robust=args.robust, min_rssi_dbm=args.min_rssi, kf_dist_m=args.kf_dist,
-                     use_ap_priors=args.use_ap_priors,
-                     robot_mount=ArrayMount(float(np.deg2rad(args.robot_mount_yaw_deg))),
-                     robot_array_linear=bool(args.robot_array and load_array(args.robot_array).is_y_axis_linear))
+    cfg, _ = load_config(args.config)
+    overrides = {"robust": args.robust, "min_rssi_dbm": args.min_rssi, "kf_dist_m": args.kf_dist}
+    for name, value in overrides.items():
+        if value is not None:
+            setattr(cfg, name, value)
+    if args.use_ap_priors:
+        cfg.use_ap_priors = True
+    if args.robot_mount_yaw_deg is not None:
+        cfg.robot_mount = ArrayMount(float(np.deg2rad(args.robot_mount_yaw_deg)), cfg.robot_mount.lever_arm_m)
+    if args.robot_array:
+        cfg.robot_array_linear = load_array(args.robot_array).is_y_axis_linear
+    cfg.__post_init__()                                    # re-validate after the overrides
     be = SlamBackend(aps, args.robot_id, args.robot_mac, cfg)
     bi = 0
     for row in tqdm(odom, desc="slam", unit="odom", disable=args.no_progress, file=sys.stderr):
