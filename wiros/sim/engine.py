@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Iterator
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from wiros.sim.channel import PathArrays, PathBatch, channel_chains
 from wiros.sim.encoding import DATAGRAM_SPACING_S, encode_frames, mask_bits
 from wiros.sim.impairments import ChainOffsets, ImpairmentConfig, Impairments, noise_power_mw
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, trajectory_from_spec
-from wiros.sim.multipath import TracePlan, to_path_batch
+from wiros.sim.multipath import TracedBatch, TracePlan, to_path_batch
 from wiros.sim.scene import Radio, Scene
 
 DEFAULT_DURATION_S = 600.0
@@ -257,7 +258,7 @@ class Simulator:
             return p
         return np.broadcast_to(np.array([r.pose[0], r.pose[1], math.radians(r.pose[2])]), (len(t), 3))
 
-    def _trace(self, tx_xy: np.ndarray, rx_xy: np.ndarray):
+    def _trace(self, tx_xy: np.ndarray, rx_xy: np.ndarray) -> TracedBatch:
         if self._plan is None or self._plan.max_order != self.max_order:
             self._plan = TracePlan(self._segs, self.max_order)
         return self._plan.trace(tx_xy, rx_xy)
@@ -388,7 +389,7 @@ class Simulator:
             imp.overwrite_phy_status_batch(h, bw, status)
         return h, rssi, status
 
-    def _heard_batches(self, receiver: str, t0: float, t1: float):
+    def _heard_batches(self, receiver: str, t0: float, t1: float) -> Iterator[tuple]:
         """``(transmitter, t, seq, csi, rssi, status)`` chunks of every heard transmitter in [t0, t1)."""
         if not t1 >= t0:
             raise ParameterError(f"bad window [{t0}, {t1})")
@@ -445,13 +446,23 @@ class Simulator:
             raise ParameterError(f"bad window [{t0}, {t1})")
         if t1 - t0 >= LOOKAHEAD_S:
             self._ahead.pop(rr.id, None)
-            return _flatten(self._datagram_groups(rr, tun, t0, t1), self, t0, t1)
+            return self._serve(self._datagram_groups(rr, tun, t0, t1), t0, t1)
         token = (tun, tuple(self._tx.items()), self.impairments.generation, self.max_order)
         ahead = self._ahead.get(rr.id)
         if ahead is None or ahead[0] != token or not (ahead[1] <= t0 and t1 <= ahead[2]):
             ahead = self._ahead[rr.id] = (token, t0, t0 + LOOKAHEAD_S,
                                           self._datagram_groups(rr, tun, t0, t0 + LOOKAHEAD_S))
-        return _flatten(ahead[3], self, t0, t1)
+        return self._serve(ahead[3], t0, t1)
+
+    def _serve(self, groups: dict[str, tuple[int, list]], t0: float, t1: float) -> list[tuple[float, bytes]]:
+        """The datagrams of the frames in [t0, t1) of :meth:`_datagram_groups` output, frames time-ordered."""
+        picked = []
+        for rid, (first, frames) in groups.items():
+            i0, i1 = self._index_range(rid, t0, t1)
+            picked.extend((t, rid, g) for t, g in frames[max(0, i0 - first):max(0, i1 - first)])
+        if len(groups) > 1:
+            picked.sort(key=lambda x: (x[0], x[1]))
+        return [d for _, _, g in picked for d in g]
 
     def _datagram_groups(self, rr: Radio, tun: Tuning, t0: float, t1: float
                          ) -> dict[str, tuple[int, list[tuple[float, list[tuple[float, bytes]]]]]]:
@@ -488,17 +499,6 @@ class Simulator:
             _, ch, bw, _ = self._tx[ap.id]
             out.append(ScanResult(ap.ssid, ap.mac, rssi, int(round(noise_dbm)), ch, bw))
         return sorted(out, key=lambda s: -s.rssi_dbm)
-
-
-def _flatten(groups: dict[str, tuple[int, list]], sim: Simulator, t0: float, t1: float) -> list[tuple[float, bytes]]:
-    """The datagrams of the frames in [t0, t1) of :meth:`Simulator._datagram_groups` output, frames time-ordered."""
-    picked = []
-    for rid, (first, frames) in groups.items():
-        i0, i1 = sim._index_range(rid, t0, t1)
-        picked.extend((t, rid, g) for t, g in frames[max(0, i0 - first):max(0, i1 - first)])
-    if len(groups) > 1:
-        picked.sort(key=lambda x: (x[0], x[1]))
-    return [d for _, _, g in picked for d in g]
 
 
 __all__ = ["GroundTruth", "ScanResult", "SimFrame", "Simulator", "Tuning"]
