@@ -253,19 +253,18 @@ def pack_words_4366c0(csi: np.ndarray) -> np.ndarray:
     exponent (relative error ≤ 2^-11 of the word's larger component).
     """
     x = np.asarray(csi, dtype=complex)
-    re, im = x.real, x.imag
-    big = np.maximum(np.abs(re), np.abs(im))
-    # smallest exponent e with round(big / 2^(e+23)) <= 2047
-    with np.errstate(divide="ignore"):
-        e = np.ceil(np.log2(np.where(big > 0, big, 1.0) / 2047.0)).astype(np.int64) - _WIROS_EXP_OFFSET
-    e = np.where(np.round(big / np.ldexp(1.0, e + _WIROS_EXP_OFFSET)) > 2047, e + 1, e)
-    e = np.clip(np.where(big > 0, e, -32), -32, 31)
-    scale = np.ldexp(1.0, e + _WIROS_EXP_OFFSET)
-    re_m = np.clip(np.round(np.abs(re) / scale), 0, 2047).astype(np.int64)
-    im_m = np.clip(np.round(np.abs(im) / scale), 0, 2047).astype(np.int64)
-    w = ((re < 0).astype(np.int64) & (re_m > 0)) << 29 | re_m << 18
-    w |= ((im < 0).astype(np.int64) & (im_m > 0)) << 17 | im_m << 6 | (e & 0x3F)
-    return w.astype(np.uint32)
+    mag_re, mag_im = np.abs(x.real), np.abs(x.imag)
+    big = np.maximum(mag_re, mag_im)
+    # smallest exponent e with big / 2^(e+23) <= 2047: frexp gives big = f·2^b with f in [0.5, 1)
+    fraction, binary_exp = np.frexp(big)
+    e = binary_exp - (11 + _WIROS_EXP_OFFSET) + (fraction > 2047.0 / 2048.0)
+    e = np.clip(np.where(big > 0, e, -32), -32, 31).astype(np.int32)
+    inv_scale = np.ldexp(1.0, -(e + _WIROS_EXP_OFFSET))
+    re_m = np.minimum(np.rint(mag_re * inv_scale), 2047).astype(np.int32)
+    im_m = np.minimum(np.rint(mag_im * inv_scale), 2047).astype(np.int32)
+    w = (np.signbit(x.real) & (re_m > 0)).astype(np.int32) << 29 | re_m << 18
+    w |= (np.signbit(x.imag) & (im_m > 0)).astype(np.int32) << 17 | im_m << 6 | (e & 0x3F)
+    return w.view(np.uint32)
 
 
 def encode_datagram_4366c0(csi: np.ndarray, *, mac: str, seq: int, core: int, nss: int, chanspec: int,
