@@ -207,3 +207,14 @@ def test_bearings_from_sim_truth_classifies_both_sides(tmp_path):
     err = np.abs(rob - 0.5)
     assert 0.05 < np.median(err) < 0.2 and np.mean(err > 0.5) > 0.03      # ~7° median with a heavy tail
     assert {x.txmac for x in b if x.rx_id == "ap1"} == {"02:00:00:00:00:01"}
+
+
+@pytest.mark.slow
+def test_temporally_correlated_errors_with_inflated_sigma():
+    """Real AoA errors persist for seconds (multipath moves slowly); i.i.d. noise is optimistic. With an AR(1) core
+    (2 s correlation time) and sigmas inflated 2x (bearing_sigma_scale), SLAM must still beat odometry >= 5x and keep
+    every AP within 3 m. (With bearing_sigma_scale = 1 one AP of seed 3 diverges: see the report.)"""
+    for seed in (0, 2, 3):
+        run = make_run(seed, error_corr_time_s=2.0)
+        ate, ate_odom, ap_err = _score(run, _drive(run, SlamConfig(bearing_sigma_scale=2.0)))
+        assert ate_odom / ate >= 5.0 and max(ap_err) < 3.0, (seed, ate, ate_odom, ap_err)

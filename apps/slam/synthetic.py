@@ -48,9 +48,13 @@ class SyntheticRun:
 
 
 def bearing_error_rad(rng: np.random.Generator, n: int, core_sigma_rad: float = np.deg2rad(9.2),
-                      outlier_frac: float = 0.10) -> np.ndarray:
-    """Heavy-tailed bearing errors: Gaussian core plus uniform outliers on (−π, π]."""
+                      outlier_frac: float = 0.10, rho: float = 0.0) -> np.ndarray:
+    """Heavy-tailed bearing errors: Gaussian core plus uniform outliers on (−π, π]. ``rho`` > 0 makes the core an
+    AR(1) sequence with lag-one correlation ``rho`` (real AoA errors persist: multipath moves slowly)."""
     err = core_sigma_rad * rng.standard_normal(n)
+    if rho > 0.0:
+        for i in range(1, n):
+            err[i] = rho * err[i - 1] + np.sqrt(1.0 - rho * rho) * err[i]
     out = rng.uniform(size=n) < outlier_frac
     err[out] = rng.uniform(-np.pi, np.pi, size=int(out.sum()))
     return err
@@ -58,7 +62,7 @@ def bearing_error_rad(rng: np.random.Generator, n: int, core_sigma_rad: float = 
 
 def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_dt_s: float = 0.05,
              ping_hz: float = 2.0, max_range_m: float = 30.0, core_sigma_deg: float = 9.2,
-             outlier_frac: float = 0.10, reported_sigma_deg: float = 9.0,
+             outlier_frac: float = 0.10, reported_sigma_deg: float = 9.0, error_corr_time_s: float = 0.0,
              odom_noise: OdometryNoise | None = None) -> SyntheticRun:
     """Simulate ``loops`` laps of the office loop; each AP is pinged at ``ping_hz`` when within ``max_range_m``."""
     rng = np.random.default_rng(seed)
@@ -73,6 +77,7 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
     chans = [c for *_, c in AP_LAYOUT]
     bearings: list[Bearing] = []
     sig = float(np.deg2rad(reported_sigma_deg))
+    rho = float(np.exp(-1.0 / (ping_hz * error_corr_time_s))) if error_corr_time_s > 0 else 0.0
     for j, ap in enumerate(aps):
         t_ping = np.arange(truth.t[0] + rng.uniform(0, 1 / ping_hz), truth.t[-1], 1.0 / ping_hz)
         p = truth.pose_at(t_ping)
@@ -83,10 +88,10 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
         rssi = -40.0 - 25.0 * np.log10(np.maximum(rng_m, 1.0)) + 3.0 * rng.standard_normal(n)
         # robot-side: AoA at the robot toward the AP (robot array frame = body frame)
         aoa_r = np.array([local_bearing(pi[:2], pi[2], ap.xy_m) for pi in p])
-        aoa_r = wrap_angle(aoa_r + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac))
+        aoa_r = wrap_angle(aoa_r + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac, rho))
         # AP-side: AoA at the AP toward the robot, in the AP array frame
         aoa_a = local_bearing(ap.xy_m, ap.yaw_rad, p[:, :2])
-        aoa_a = wrap_angle(aoa_a + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac))
+        aoa_a = wrap_angle(aoa_a + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac, rho))
         if ap.array_linear:
             aoa_a = fold_to_front(aoa_a)
         for i in range(n):

@@ -16,7 +16,7 @@ slam:
   robust: cauchy                 # cauchy | huber | none, on every bearing factor
   robust_k: 2.0                  # kernel constant, in sigmas
   bearing_sigma_min_deg: 2.0     # floor on a bearing's reported sigma
-  bearing_sigma_scale: 1.0       # multiply reported sigmas (calibrate an over-confident estimator)
+  bearing_sigma_scale: 1.0       # multiply reported sigmas; ~2 when errors are correlated over seconds (real data)
   min_rssi_dbm: -95.0            # bearings weaker than this are dropped (counted)
   gate_k: 3.0                    # innovation gate in combined sigmas (measurement + prediction), once an AP is settled
   gate_after_factors: 40         # ... i.e. once it has this many bearing factors
