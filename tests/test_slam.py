@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 
-import gtsam
 import numpy as np
 import pytest
 import yaml
