@@ -80,3 +80,11 @@ def test_pending_state_is_bounded():
     for i in range(100):
         emitted += asm.push(dg(mac=f"02:00:00:00:{i // 256:02x}:{i % 256:02x}"))
     assert asm.n_pending <= 8 and len(emitted) == 92
+
+
+def test_phy_status_words_are_marked_invalid():
+    d = dg()
+    assert d.word_valid.sum() == 61 and not d.word_valid[28:31].any()
+    (frame,) = assemble([d])
+    k = np.flatnonzero(~frame.subcarrier_valid) - 32
+    assert k.tolist() == [28, 29, 30]

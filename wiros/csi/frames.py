@@ -24,7 +24,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
-from wiros.csi.nexmon import Datagram
+from wiros.csi.nexmon import Datagram, phy_status_mask
 
 N_CHAINS = 4
 
@@ -55,6 +55,11 @@ class Frame:
     def seq_number(self) -> int:
         """The 12-bit 802.11 sequence number (``seq >> 4``)."""
         return self.seq >> 4
+
+    @property
+    def subcarrier_valid(self) -> np.ndarray:
+        """False (fftshifted order) for the subcarriers whose words carry PHY status instead of CSI."""
+        return ~np.fft.fftshift(phy_status_mask(self.bw_mhz))
 
     @property
     def valid_rx(self) -> np.ndarray:

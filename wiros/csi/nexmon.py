@@ -93,6 +93,11 @@ class Datagram:
     def nfft(self) -> int:
         return self.csi.shape[0]
 
+    @property
+    def word_valid(self) -> np.ndarray:
+        """False for the CSI words (firmware order) that the firmware overwrote with PHY status."""
+        return ~phy_status_mask(self.bw_mhz)
+
 
 @dataclass(frozen=True, slots=True)
 class Header:
