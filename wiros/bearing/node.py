@@ -50,6 +50,7 @@ from wiros.bearing.errors import BearingError
 from wiros.bearing.pipeline import DEFAULT_ALGORITHM, BearingPipeline
 from wiros.bearing.preprocess import preprocess
 from wiros.bearing.render import render_mag_phase, render_profile
+from wiros.bearing.stale import CalibrationMonitor
 from wiros.csi.nexmon import mac_to_bytes
 from wiros.csi.wifi_msg import WifiMessageError, frame_from_wifi_fields
 from wiros.errors import InputFileError, ParameterError, WirosError
@@ -191,7 +192,8 @@ class BearingNode(Node):
         self.pipeline = BearingPipeline(c.array, c.algorithm, c.calibrations, rssi_threshold_dbm=c.rssi_threshold_dbm,
                                         window=c.window, window_s=c.window_s, max_transmitters=c.max_transmitters,
                                         ttl_s=c.ttl_s, tx_array=c.tx_array, grid=grid,
-                                        require_calibration=c.require_calibration)
+                                        require_calibration=c.require_calibration,
+                                        monitor=CalibrationMonitor(c.array))   # stale-after-reboot check
         self._stats: dict[tuple[str, int, int], _KeyStats] = {}
         self._bad_messages = 0
         self._warned: set = set()
@@ -239,6 +241,11 @@ class BearingNode(Node):
         before = Counter(self.pipeline.drops)
         b = self.pipeline.process(frame)
         self._check_calibration(key)
+        while self.pipeline.newly_stale:
+            k = self.pipeline.newly_stale.popleft()
+            self.get_logger().warning(f"calibration for rx_id={k[0]!r} chan={k[1]} bw={k[2]} MHz looks STALE: "
+                                      "calibrated CSI no longer fits the array after a gap in the stream (router "
+                                      "reboot?); recalibrate (`wiros calibrate`)")
         if b is None:
             st.drops.update(Counter(self.pipeline.drops) - before)
             return
@@ -262,6 +269,8 @@ class BearingNode(Node):
 
     def _check_calibration(self, key: tuple[str, int, int]) -> None:
         if key in self.pipeline.missing_calibrations and key not in self._warned:
+            if len(self._warned) >= 4 * MAX_STATUS_KEYS:     # bounded: a flood of rx_ids must not grow it
+                self._warned.clear()
             self._warned.add(key)
             self.get_logger().warning(f"no calibration for rx_id={key[0]!r} chan={key[1]} bw={key[2]} MHz: "
                                       "bearings are uncalibrated (run `wiros calibrate`)")
@@ -381,11 +390,14 @@ class BearingNode(Node):
             recent = [t for t in st.times if now - t <= RATE_WINDOW_S]
             m.frame_rate_hz = len(recent) / RATE_WINDOW_S
             loaded = store is not None and key[0] != "" and store.resolve(*key) is not None
+            stale = loaded and self.pipeline.monitor is not None and self.pipeline.monitor.is_stale(key)
             m.calibration_loaded = bool(loaded)
-            m.calibration_state = "loaded" if loaded else "none"
+            m.calibration_state = "stale" if stale else ("loaded" if loaded else "none")
             m.state = "streaming" if recent else ("starting" if not st.frames_in else "stopped")
             m.message = "" if loaded or not st.frames_in else \
                 f"no calibration for ({key[0]}, {key[1]}, {key[2]}): bearings uncalibrated"
+            if stale:
+                m.message = f"calibration for ({key[0]}, {key[1]}, {key[2]}) is stale (router reboot?): recalibrate"
             self.pub_status.publish(m)
 
 

@@ -44,6 +44,7 @@ class BearingPipeline:
     ``calibrations``: a :class:`CalibrationStore` (or None: uncalibrated). ``require_calibration``: drop frames whose
     key has no calibration (counted as ``no_calibration``) instead of estimating uncalibrated bearings.
     ``tx_array``: geometry of MIMO transmitters, enables AoD for algorithms that do not estimate it themselves.
+    ``monitor``: a :class:`~wiros.bearing.stale.CalibrationMonitor` watching calibrated frames for a router reboot.
     """
 
     def __init__(self, array: ArrayGeometry, algorithm: str = DEFAULT_ALGORITHM,
@@ -51,7 +52,7 @@ class BearingPipeline:
                  rssi_threshold_dbm: float = -65.0, window: int = 10, window_s: float = 2.0,
                  max_transmitters: int = 256, ttl_s: float = 30.0, tx_array: ArrayGeometry | None = None,
                  grid: Grid | None = None, with_profile: bool = False, require_calibration: bool = False,
-                 **estimator_options) -> None:
+                 monitor=None, **estimator_options) -> None:
         self.array = array
         self.algorithm = algorithm
         if algorithm == "aod" and tx_array is not None:
@@ -66,6 +67,8 @@ class BearingPipeline:
         self.tx_array = tx_array
         self.with_profile = bool(with_profile)
         self.require_calibration = bool(require_calibration)
+        self.monitor = monitor           # optional wiros.bearing.stale.CalibrationMonitor, fed calibrated frames
+        self.newly_stale: deque = deque(maxlen=64)   # keys the monitor flagged stale (callers pop them)
         self.drops: Counter = Counter()
         self.n_in = 0
         self.n_out = 0
@@ -117,6 +120,10 @@ class BearingPipeline:
                 return None
         try:
             p = preprocess(frame, cal)
+            if self.monitor is not None and p.calibrated:
+                key = (rx_id, int(frame.chan), int(frame.bw_mhz))
+                if self.monitor.observe(key, p):
+                    self.newly_stale.append(key)
             window = self._window_for((rx_id, str(frame.txmac if hasattr(frame, "txmac") else frame.tx_mac)), p)
             est = self.estimator.estimate(window, with_profile=self.with_profile)
             aod, sigma_aod = est.aod_rad, est.sigma_aod_rad
