@@ -62,6 +62,18 @@ class _BiasedOdometry:
         return e
 
 
+def _rigid_fit_2d(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """Least-squares rotation (rad) and shift taking points ``src`` (N, 2) onto ``dst``; and the RMS residual (m)."""
+    cs, cd = src.mean(0), dst.mean(0)
+    a, b = src - cs, dst - cd
+    rot = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b))) if len(src) > 1 else 0.0
+    c, s = np.cos(rot), np.sin(rot)
+    r = np.array([[c, -s], [s, c]])
+    shift = cd - r @ cs
+    res = dst - (src @ r.T + shift)
+    return rot, shift, float(np.sqrt(np.mean(np.sum(res ** 2, 1))))
+
+
 class BearingLike(Protocol):
     """What the back end reads from a bearing (``wiros.bearing.types.Bearing`` fits)."""
 
@@ -100,6 +112,8 @@ class SlamConfig:
     init_min_inlier_frac: float = 0.7
     init_max_obs: int = 400                # the initialisation uses at most about this many buffered bearings
     init_every: int = 10                   # retry the AP initialisation every this many new buffered bearings
+    init_min_robot_side: int = 0           # ... and (unless priors are used) at least this many robot-side bearings
+                                           #   (AP-side-only inits are ill-posed on a short straight drive)
     ap_weak_prior_sigma_xy_m: float = 20.0
     ap_weak_prior_sigma_yaw_rad: float = np.pi
     use_ap_priors: bool = False
@@ -113,6 +127,9 @@ class SlamConfig:
     relinearize_skip: int = 5
     extra_updates_on_init: int = 3
     cov_refresh_keyframes: int = 10
+    reanchor_jump_m: float = 4.0           # a relocalization fix this far from the SLAM pose ...
+    reanchor_hold_s: float = 2.0           # ... consistently for this long starts a new segment (kidnap)
+    reanchor_max_spread_m: float = 2.0     # ... the fixes of that window agree with the odometry within this
 
     def __post_init__(self) -> None:
         if self.robust not in ("cauchy", "huber", "none"):
@@ -188,10 +205,14 @@ class SlamBackend:
         self._seq = 0
         self._rob_cov = np.diag([1e-6, 1e-6, 1e-6])
         self._bias = 0.0
+        self.segment_starts_s: list[float] = []         # times of the re-anchors (kidnaps), see offer_fix
+        self._seg_first_kf: list[int] = [0]             # first keyframe of each segment
+        self._anchor: tuple[float, gtsam.Pose2, np.ndarray] | None = None   # pending re-anchor (t, pose, sigmas)
+        self._fixes: list[tuple[float, np.ndarray, np.ndarray]] = []        # candidate relocalization fixes
         self.update_times_s: list[float] = []
         self.stats: dict[str, int] = {k: 0 for k in (
             "bearings_in", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
-            "dropped_bad_value", "gated", "factors", "buffered", "ap_initialised")}
+            "dropped_bad_value", "gated", "factors", "buffered", "ap_initialised", "fixes_in", "reanchors")}
 
     # ------------------------------------------------------------------ inputs
     def add_odometry(self, t: float, x: float, y: float, yaw: float) -> int | None:
@@ -207,6 +228,9 @@ class SlamBackend:
         new_kf = None
         if not self.kf_t:
             new_kf = self._add_keyframe(t, pose, first=True)
+        elif self._anchor is not None and t >= self._anchor[0]:
+            new_kf = self._add_keyframe(t, pose, anchor=self._anchor)
+            self._anchor = None
         else:
             d = self._kf_odom[-1].between(pose)
             if (np.hypot(d.x(), d.y()) >= self.cfg.kf_dist_m or abs(d.theta()) >= self.cfg.kf_angle_rad
@@ -238,6 +262,55 @@ class SlamBackend:
         for _ in range(max(0, n_updates - 1)):
             self.isam.update()
         self._refresh_estimates()
+
+    def offer_fix(self, t: float, xy_m: np.ndarray, cov_xy: np.ndarray) -> bool:
+        """A global position fix (e.g. the kidnapped localizer's ``initialpose``). Returns True if it re-anchored.
+
+        Fixes that agree with the SLAM pose are ignored. When fixes stay more than ``reanchor_jump_m`` away for
+        ``reanchor_hold_s`` and agree among themselves (after a rigid fit to the odometry, within
+        ``reanchor_max_spread_m``), the robot was moved without its odometry seeing it: the next keyframe starts a new
+        segment with a prior at the fitted pose (yaw from the fit; unconstrained when the robot barely moved) and no
+        odometry factor across the jump. AP estimates are kept.
+        """
+        self.stats["fixes_in"] += 1
+        xy = np.asarray(xy_m, float).reshape(2)
+        if not (np.isfinite(t) and np.all(np.isfinite(xy))) or not self._odom_t or t < self._odom_t[0]:
+            self.stats["dropped_bad_value"] += 1
+            return False
+        if self._anchor is not None or (self.segment_starts_s and t <= self.segment_starts_s[-1]
+                                        + self.cfg.reanchor_hold_s):
+            return False
+        slam_xy = self.map_to_odom().compose(self._odom_at(t))
+        if np.hypot(xy[0] - slam_xy.x(), xy[1] - slam_xy.y()) < self.cfg.reanchor_jump_m:
+            self._fixes.clear()
+            return False
+        self._fixes.append((float(t), xy, np.asarray(cov_xy, float).reshape(2, 2)))
+        self._fixes = [f for f in self._fixes if f[0] >= t - 3.0 * self.cfg.reanchor_hold_s]
+        if t - self._fixes[0][0] < self.cfg.reanchor_hold_s:
+            return False
+        odo = np.array([[p.x(), p.y()] for p in (self._odom_at(f[0]) for f in self._fixes)])
+        fx = np.array([f[1] for f in self._fixes])
+        rot, shift, spread = _rigid_fit_2d(odo, fx)
+        if spread > self.cfg.reanchor_max_spread_m:
+            self._fixes = self._fixes[len(self._fixes) // 2:]     # not consistent yet: keep the newer half
+            return False
+        moved = float(np.max(np.hypot(*(odo - odo.mean(0)).T))) if len(odo) > 1 else 0.0
+        s_xy = max(float(np.sqrt(max(np.trace(self._fixes[-1][2]) / 2, 0.0))), spread, 0.3)
+        s_yaw = float(min(np.pi, np.arctan2(2.0 * s_xy, moved))) if moved > 0 else float(np.pi)
+        # the map->odom transform of the new segment; the next keyframe is anchored at it
+        self._anchor = (self._odom_t[-1], gtsam.Pose2(float(shift[0]), float(shift[1]), rot),
+                        np.array([s_xy, s_xy, s_yaw]))
+        self._fixes.clear()
+        self.stats["reanchors"] += 1
+        return True
+
+    def segments(self) -> list[tuple[float, float]]:
+        """(first, last) keyframe time of each segment (a new segment starts at every re-anchor)."""
+        if not self.kf_t:
+            return []
+        firsts = self._seg_first_kf
+        lasts = [f - 1 for f in firsts[1:]] + [len(self.kf_t) - 1]
+        return [(self.kf_t[a], self.kf_t[b]) for a, b in zip(firsts, lasts)]
 
     # ------------------------------------------------------------------ outputs
     def keyframes(self) -> tuple[np.ndarray, np.ndarray]:
@@ -291,9 +364,15 @@ class SlamBackend:
         return out
 
     # ------------------------------------------------------------------ internals
-    def _add_keyframe(self, t: float, odom: gtsam.Pose2, first: bool = False) -> int:
+    def _add_keyframe(self, t: float, odom: gtsam.Pose2, first: bool = False,
+                      anchor: tuple[float, gtsam.Pose2, np.ndarray] | None = None) -> int:
         k = len(self.kf_t)
-        if first:
+        if anchor is not None:      # a new segment: prior at the relocalized pose, no odometry across the jump
+            est = anchor[1].compose(odom)
+            self._graph.add(gtsam.PriorFactorPose2(X(k), est, gtsam.noiseModel.Diagonal.Sigmas(anchor[2])))
+            self._seg_first_kf.append(k)
+            self.segment_starts_s.append(float(t))
+        elif first:
             est = odom
             self._graph.add(gtsam.PriorFactorPose2(X(0), odom, gtsam.noiseModel.Diagonal.Sigmas(np.array(
                 [self.cfg.origin_sigma_xy_m, self.cfg.origin_sigma_xy_m, self.cfg.origin_sigma_yaw_rad]))))
@@ -364,6 +443,7 @@ class SlamBackend:
         kt = self.kf_t
         i = bisect.bisect_left(kt, b.t)
         k = i if i < len(kt) and (i == 0 or kt[i] - b.t < b.t - kt[i - 1]) else max(i - 1, 0)
+        k = self._same_segment(k, b.t)
         delta = self._kf_odom[k].between(self._odom_at(b.t))
         sig = float(b.sigma_aoa_rad) if np.isfinite(getattr(b, "sigma_aoa_rad", np.nan)) else np.deg2rad(10.0)
         obs = [self._make_obs(robot_side, k, delta, float(b.aoa_rad), sig, ap)]
@@ -384,6 +464,15 @@ class SlamBackend:
         if not ap.initialised and ap.n_since_try >= max(self.cfg.init_every, len(ap.buffer) // 10):
             ap.n_since_try = 0
             self._try_init(ap)
+
+    def _same_segment(self, k: int, t: float) -> int:
+        """Keyframe ``k`` moved into the segment that contains time ``t`` (never attach across a re-anchor)."""
+        for first in self._seg_first_kf[1:]:
+            if t < self.kf_t[first] and k >= first:
+                return first - 1
+            if t >= self.kf_t[first] and k < first:
+                k = first
+        return k
 
     def _make_obs(self, robot_side: bool, k: int, delta: gtsam.Pose2, angle_rad: float, sigma_rad: float,
                   ap: _ApState) -> _Obs:
@@ -456,6 +545,8 @@ class SlamBackend:
         rob = [o for o in ap.buffer[::step] if o.robot_side]
         aps = [o for o in ap.buffer[::step] if not o.robot_side]
         if len(ap.buffer) < self.cfg.init_min_bearings and not (self.cfg.use_ap_priors and ap.spec.xy_m is not None):
+            return
+        if len(rob) < self.cfg.init_min_robot_side and not (self.cfg.use_ap_priors and ap.spec.xy_m is not None):
             return
 
         self._refresh_estimates()

@@ -1,6 +1,9 @@
 """``slam_node``: the ROS 2 adapter of :class:`wiros_slam.SlamBackend` (params, topics, conversion only).
 
 In: nav_msgs/Odometry (``node.odom_topic``) and rf_msgs/BearingEstimate (``node.bearing_topics``).
+Optionally in: geometry_msgs/PoseWithCovarianceStamped global fixes on ``node.relocalization_topic`` (e.g. the
+kidnapped localizer's ``initialpose``): a consistent jump away from the SLAM pose re-anchors it
+(:meth:`SlamBackend.offer_fix`).
 Out: geometry_msgs/PoseWithCovarianceStamped (corrected pose at every odometry message), nav_msgs/Path (optimised
 keyframes), visualization_msgs/MarkerArray (AP map) and geometry_msgs/TransformStamped (map -> odom) on a topic.
 Parameters: wiros/config/slam_node.yaml (``config_file`` parameter), each key overridable as ``slam.<key>`` /
@@ -79,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
             self.pub_markers = self.create_publisher(MarkerArray, node_cfg.get("markers_topic", "~/ap_markers"), 1)
             self.pub_tf = self.create_publisher(TransformStamped, node_cfg.get("map_to_odom_topic", "~/map_to_odom"), 10)
             self.create_subscription(Odometry, node_cfg.get("odom_topic", "/odom"), self.on_odom, 50)
+            fix_topic = node_cfg.get("relocalization_topic", "")
+            if fix_topic:       # global fixes (the kidnapped localizer): a consistent jump re-anchors SLAM
+                self.create_subscription(PoseWithCovarianceStamped, fix_topic, self.on_fix, 50)
             topics = node_cfg.get("bearing_topics") or ["/bearing_estimate"]
             for topic in topics:
                 self.create_subscription(BearingEstimate, topic, self.on_bearing, 200)
@@ -93,6 +99,13 @@ def main(argv: list[str] | None = None) -> int:
             except (ValueError, TypeError) as exc:   # malformed message: count and go on
                 self.be.stats["dropped_bad_value"] += 1
                 self.get_logger().debug(f"bad bearing: {exc}")
+
+        def on_fix(self, msg: Any) -> None:
+            p, c = msg.pose.pose.position, msg.pose.covariance
+            cov = np.array([[c[0], c[1]], [c[6], c[7]]], float)
+            if self.be.offer_fix(_stamp_s(msg.header.stamp), np.array([p.x, p.y]), cov):
+                self.get_logger().warning(f"slam_node: relocalized at ({p.x:.1f}, {p.y:.1f}): new segment "
+                                          f"{len(self.be.segment_starts_s) + 1} (kidnap)")
 
         def on_odom(self, msg: Any) -> None:
             p = msg.pose.pose

@@ -25,11 +25,24 @@ offline_max_frames: 200      # frames per algorithm (spread over the run)
 # CSI nodes (wiros/config/csi_node.yaml): AP routers listen on the robot's channel; the robot follows the
 # strongest AP (scan + auto switch), which yields the channel-switch events of the report
 csi_params: {}
-robot_csi_params: {channel: 36, scan_period_s: 0.0, auto_switch: false, switch_min_dwell_s: 8.0,
-                   switch_margin_db: 3.0}
-slam_params: {}              # e.g. slam.kf_dist_m: 0.3 (wiros/config/slam_node.yaml)
-localizer_params: {}         # e.g. node.mode: track (wiros/config/localizer.yaml)
-iot_params: {}
+# the robot's receiver scans every 10 s and follows the strongest AP (its channel): robot-side bearings to the AP it
+# follows (only APs on its current channel are heard) and the channel-switch events of the report. It keeps
+# beaconing on 36 (the AP routers listen there).
+robot_csi_params: {channel: 36, scan_period_s: 10.0, scan_settle_s: 1, auto_switch: true, switch_min_dwell_s: 8.0,
+                   switch_margin_db: 3.0, switch_lock_mac: false}   # no MAC lock: the IoT devices stay audible
+# SLAM (wiros/config/slam_node.yaml; dotted section.key): live bearing errors are correlated over seconds (scale 2);
+# APs enter the map only with robot-side bearings (AP-side-only inits on 30 m of straight corridor came out 9-32 m
+# off with sub-metre claimed sigma); the kidnap jumps ~40 m, the localizer's fixes scatter ~4 m: re-anchor on 8 m
+slam_params: {slam.bearing_sigma_scale: 2.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
+              slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 3.0}
+# localizer (wiros/config/localizer.yaml): the bearing nodes report sub-degree sigmas, the live errors are ~5 deg
+localizer_params: {localizer.sigma_floor_deg: 4.0}
+iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_mapper.yaml)
+# static transmitters added to the scene for the IoT mapper (single antenna, on the channel the robot hears early on)
+devices:
+  - {id: plug, mac: "02:00:00:00:02:01", position: [7.0, 0.3], array: single, channel: 36, tx_power_dbm: 15}
+  - {id: camera, mac: "02:00:00:00:02:02", position: [21.0, 2.8], array: single, channel: 36, tx_power_dbm: 15}
+  - {id: phone, mac: "02:00:00:00:02:03", position: [27.0, 0.4], array: single, channel: 36, tx_power_dbm: 15}
 nodes: {bearing: true, slam: true, localizer: true, iot: true}
 ssh: auto                    # auto = real sshd when root and /usr/sbin/sshd exist, else paramiko
 start_lead_s: 4.0            # simulated time 0 is this long after the routers are launched

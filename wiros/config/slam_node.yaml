@@ -26,6 +26,8 @@ slam:
   init_min_inlier_frac: 0.7      # and this inlier fraction
   init_max_obs: 400              # the initialisation uses an even subsample of at most this many buffered bearings
   init_every: 10                 # retry the initialisation every this many new bearings
+  init_min_robot_side: 0         # and (without priors) at least this many robot-side bearings (0 = AP-side-only
+                                 #   inits allowed; they are ill-posed on a short straight drive)
   ap_weak_prior_sigma_xy_m: 20.0 # weak prior added with each new AP (keeps iSAM2 well posed)
   ap_weak_prior_sigma_yaw_rad: 3.14159
   use_ap_priors: false           # true: use APS YAML position/yaw_deg as priors with the sigmas below
@@ -39,12 +41,16 @@ slam:
   relinearize_skip: 5            # ... checked every this many updates (1/0.01 is ~10x slower at 2,000 keyframes)
   extra_updates_on_init: 3       # extra iSAM2 iterations after an AP enters the graph
   cov_refresh_keyframes: 10      # marginal covariances for gating are refreshed every this many keyframes
+  reanchor_jump_m: 4.0           # relocalization fixes (node.relocalization_topic) this far from the SLAM pose ...
+  reanchor_hold_s: 2.0           # ... for this long start a new segment (kidnap): prior at the fix, no odometry across
+  reanchor_max_spread_m: 2.0     # ... provided those fixes fit the odometry (rigidly) within this RMS
 node:
   aps_file: ""                   # APS YAML (required): aps: [{id, rx_id, mac, position?, yaw_deg?, array?}]
   robot_id: robot                # rx_id of the robot's receiver: its bearings are robot-side
   robot_mac: ""                  # MAC the robot transmits from (AP-side bearings); empty = any non-AP transmitter
   odom_topic: /odom              # nav_msgs/Odometry in
   bearing_topics: [/bearing_estimate]   # rf_msgs/BearingEstimate in (robot-side and AP-side)
+  relocalization_topic: ""       # geometry_msgs/PoseWithCovarianceStamped global fixes (e.g. /initialpose); "" = none
   pose_topic: ~/pose             # geometry_msgs/PoseWithCovarianceStamped out, frame map, at every odometry message
   path_topic: ~/path             # nav_msgs/Path of the optimised keyframes, at every keyframe
   markers_topic: ~/ap_markers    # visualization_msgs/MarkerArray: AP positions (spheres), yaws (arrows), labels

@@ -18,6 +18,7 @@ import yaml
 
 from wiros.demo.scenario import DemoConfig, KidnapSpec
 from wiros.demo.source import KIDNAP_ENV
+from wiros.errors import ParameterError
 
 # node key -> (python module, what it is)
 NODE_MODULES = {"csi": "wiros.csi.node", "bearing": "wiros.bearing.node", "slam": "wiros_slam.node",
@@ -93,6 +94,15 @@ def _prepare_ssh(r: RouterPlan, ssh: str) -> dict:
             "ssh_key_file": str(keys.client_key), "known_hosts_file": str(keys.known_hosts)}
 
 
+def _merge_dotted(params: dict, overrides: dict) -> None:
+    """Merge ``{"section.key": value}`` overrides into nested ROS parameters ``{"section": {"key": value}}``."""
+    for k, v in overrides.items():
+        if "." not in k:
+            raise ParameterError(f"demo config: node parameter {k!r} must be dotted (section.key)")
+        sec, key = k.split(".", 1)
+        params.setdefault(sec, {})[key] = v
+
+
 def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) -> GraphPlan:
     """Plan the graph for ``scene`` (a derived scene mapping) and write scene, APS files and launch.yaml."""
     from wiros.sim.scene import Scene
@@ -157,24 +167,27 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
     if nodes["slam"]:
         params = {"node": {"aps_file": str(run / "aps_unknown.yaml"), "robot_id": robot.address,
                            "robot_mac": robot.mac, "odom_topic": "/odom",
-                           "bearing_topics": [robot_topic, *ap_topics]}}
-        for k, v in cfg.slam_params.items():
-            params.setdefault(k.split(".")[0], {})
-            params[k.split(".")[0]][k.split(".", 1)[1]] = v
+                           "bearing_topics": [robot_topic, *ap_topics],
+                           # the localizer's fixes re-anchor SLAM after the kidnap (a new segment)
+                           "relocalization_topic": "/initialpose" if nodes["localizer"] else ""}}
+        _merge_dotted(params, cfg.slam_params)
         procs.append({"name": "slam", "node": {"module": NODE_MODULES["slam"], "parameters": params},
                       "ready": {"log_line": "slam_node:", "timeout_s": 90}})
     if nodes["localizer"]:
+        # AP-side BearingEstimates of the robot's frames, known AP positions; fixes on /initialpose
         params = {"node": {"aps_file": str(run / "aps_known.yaml"), "robot_id": robot.mac,
-                           "bearing_topics": [f"/{a.radio}/bearing" for a in aps]}}
-        for k, v in cfg.localizer_params.items():
-            params.setdefault(k.split(".")[0], {})
-            params[k.split(".")[0]][k.split(".", 1)[1]] = v
+                           "bearing_topics": ap_topics, "pose_topic": "/initialpose"}}
+        _merge_dotted(params, cfg.localizer_params)
         procs.append({"name": "localizer", "node": {"module": NODE_MODULES["localizer"], "name": "localizer",
                                                      "parameters": params}, "ready": {"delay_s": 0.5}})
     if nodes["iot"]:
-        params = {"aps_file": str(run / "aps_known.yaml"), **cfg.iot_params}
-        procs.append({"name": "iot_mapper", "node": {"module": NODE_MODULES["iot"], "parameters": params},
-                      "ready": {"delay_s": 0.5}})
+        # robot-side bearings of the devices' frames, triangulated along the SLAM pose (raw odometry without SLAM)
+        pose = ({"pose_topic": "/slam_node/pose", "pose_type": "pose_cov"} if nodes["slam"] else
+                {"pose_topic": "/odom", "pose_type": "odometry"})
+        params = {"node": {"robot_id": robot.address, "bearing_topic": robot_topic, **pose}}
+        _merge_dotted(params, cfg.iot_params)
+        procs.append({"name": "iot_mapper", "node": {"module": NODE_MODULES["iot"], "name": "iot_mapper",
+                                                      "parameters": params}, "ready": {"delay_s": 0.5}})
     procs.append({"name": "clock", "module": "wiros.demo.clock",
                   "args": ["--registry", str(registry), "--lead-s",
                            str(cfg.start_lead_s + LEAD_PER_CSI_NODE_S * len(plan.routers))],

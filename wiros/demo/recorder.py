@@ -55,6 +55,7 @@ class Recording:
     poses: dict = field(default_factory=lambda: defaultdict(list))        # topic -> [(t, x, y, yaw, sxx, sxy, syy)]
     paths: dict = field(default_factory=dict)                             # topic -> (N, 4) t, x, y, yaw
     markers: dict = field(default_factory=dict)                           # topic -> [(ns, id, type, x, y, sx, text)]
+    marker_lines: dict = field(default_factory=dict)                      # topic -> {id: (N, 2) LINE_STRIP points}
     strings: dict = field(default_factory=lambda: defaultdict(list))      # topic -> [(t_recv, text)]
     odom: dict = field(default_factory=lambda: defaultdict(list))         # topic -> [(t, x, y, yaw)]
     images: dict = field(default_factory=lambda: defaultdict(list))       # topic -> [(t, rgb uint8)]
@@ -163,8 +164,11 @@ class Recorder:
         def markers(m):
             rows = [(mk.ns, int(mk.id), int(mk.type), mk.pose.position.x, mk.pose.position.y, mk.scale.x, mk.text)
                     for mk in m.markers]
+            strips = {int(mk.id): np.array([[q.x, q.y] for q in mk.points], float)
+                      for mk in m.markers if int(mk.type) == 4 and len(mk.points)}     # LINE_STRIP: ellipses
             with self.lock:
                 r.markers[topic] = rows
+                r.marker_lines[topic] = strips
 
         def string(m):
             import time

@@ -73,6 +73,8 @@ def _offline_errors(cfg, sim, rec, epoch: float) -> tuple[dict[str, np.ndarray],
                     rows.append((b.t, b.rx_id, b.txmac, b.aoa_rad))
         except Exception as exc:  # noqa: BLE001 - one estimator failing must not lose the report
             failed[algo] = f"{type(exc).__name__}: {exc}"
+            if algo == "spotfi" and not any(sim.radio(f.rx_id).array.is_linear for f in frames):
+                failed[algo] = "n/a: linear arrays only (every array of this scene is square)"
             continue
         errs[algo] = _bearing_errors(sim, rows, epoch)
     return errs, failed
@@ -109,6 +111,9 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
         pre = t < k_at
         e_odom = np.hypot(*(odom[:, 1:3] - truth[:, :2]).T)
         summary["odometry_ate_pre_kidnap_m"] = _rmse(e_odom[pre])
+        if (~pre).any():
+            summary["odometry_ate_post_kidnap_m"] = _rmse(e_odom[~pre])
+        summary["odometry_ate_all_m"] = _rmse(e_odom)
     else:
         a["missing"]["path"] = "no odometry was recorded on /odom"
     slam_topic = _topic(rec.poses, "slam", "pose")
@@ -120,10 +125,17 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
         a["slam"] = np.column_stack([t, s[:, 1:4]])
         a["slam_err"] = np.column_stack([t, e])
         summary["slam_ate_pre_kidnap_m"] = _rmse(e[t < k_at])
+        if (t >= k_at).any():
+            summary["slam_ate_post_kidnap_m"] = _rmse(e[t >= k_at])
         summary["slam_ate_all_m"] = _rmse(e)
+        if "odometry_ate_pre_kidnap_m" in summary and summary["slam_ate_pre_kidnap_m"] > 0:
+            summary["slam_gain_pre_kidnap_x"] = summary["odometry_ate_pre_kidnap_m"] / summary["slam_ate_pre_kidnap_m"]
     else:
         a["missing"]["slam"] = ("slam_node not in the graph: " + plan.missing["slam"] if "slam" in plan.missing
                                 else "no SLAM pose was recorded")
+    slam_log = out_dir / "run" / "logs" / "slam.log"
+    if slam_topic and slam_log.is_file():
+        summary["slam_reanchors"] = slam_log.read_text(errors="replace").count("relocalized at")
     # kidnapped localizer
     loc_topic = next((k for k in sorted(rec.poses) if k != slam_topic and ("initialpose" in k or "local" in k)), None)
     if plan.kidnap is None:
@@ -171,11 +183,26 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
         summary["aps_mapped"] = f"0/{len(plan.aps)}"
     dev_topic = _topic(rec.markers, "iot")
     if dev_topic:
-        a["devices"] = [(text, x, y) for _, _, mtype, x, y, _, text in rec.markers[dev_topic] if mtype == 9]
+        lines = rec.marker_lines.get(dev_topic, {})
+        truth_by_mac = {d.mac.lower(): d for d in scene.devices}
+        a["devices"] = [(text, x, y, lines.get(mid)) for _, mid, mtype, x, y, _, text in rec.markers[dev_topic]
+                        if mtype == 9]
+        dev_err = {truth_by_mac[m.lower()].id: math.hypot(x - truth_by_mac[m.lower()].pose[0],
+                                                           y - truth_by_mac[m.lower()].pose[1])
+                   for m, x, y, _ in a["devices"] if m.lower() in truth_by_mac}
+        a["device_err"] = dev_err
+        summary["devices_mapped"] = f"{len(dev_err)}/{len(scene.devices)}"
+        summary["device_errors_m"] = {k: round(v, 2) for k, v in sorted(dev_err.items())}
+        if dev_err:
+            summary["device_error_median_m"] = float(np.median(list(dev_err.values())))
+        others = sorted(m for m, *_ in a["devices"] if m.lower() not in truth_by_mac)
+        if others:   # APs the robot hears are transmitters too: the mapper triangulates them as well
+            summary["iot_other_transmitters"] = len(others)
+        if not dev_err:
+            a["missing"]["devices"] = "the IoT mapper resolved none of the scene's devices"
     else:
         a["missing"]["devices"] = ("iot_mapper not in the graph: " + plan.missing.get("iot", "")) \
             if "iot" in plan.missing else "the IoT mapper published no device estimate"
-
     # bearings: the nodes' own, and every registered algorithm offline on the recorded CSI
     online = [r for k, v in rec.bearings.items() for r in v]
     errs: dict[str, np.ndarray] = {}
@@ -191,6 +218,8 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     for k, v in errs.items():
         if len(v):
             summary[f"bearing_median_err_deg[{k}]"] = float(np.degrees(np.median(v)))
+    for k, why in a.get("offline_failed", {}).items():
+        summary[f"bearing_median_err_deg[{k} (offline)]"] = why if why.startswith("n/a") else f"failed: {why}"
 
     # images, channel switches, packets
     a["images"] = {k: v for k, v in rec.images.items() if v}
@@ -255,8 +284,10 @@ def _plot_floor(a: dict, path: Path) -> None:
     for k, (x, y, s) in a.get("ap_est", {}).items():
         ax.add_patch(Circle((x, y), 2 * s, fill=False, color="tab:blue", lw=1))
         ax.plot(x, y, "x", color="tab:blue")
-    for name, x, y in a.get("devices", []):
-        ax.plot(x, y, "s", color="tab:purple")
+    for name, x, y, ell in a.get("devices", []):
+        ax.plot(x, y, "s", color="tab:purple", ms=4)
+        if ell is not None and len(ell) > 2:
+            ax.plot(ell[:, 0], ell[:, 1], color="tab:purple", lw=0.8)
     for d in sc.devices:
         ax.plot(d.pose[0], d.pose[1], "s", mfc="none", color="tab:purple")
     ax.plot([], [], "^", color="tab:red", label="AP (truth)")
@@ -335,8 +366,12 @@ def summary_rows(a: dict) -> list[tuple[str, str]]:
     rows = [("scenario", s["scenario"]), ("simulated / wall time", f"{_fmt(s['duration_sim_s'])} s / {s['wall_s']} s"),
             ("router SSH", s["ssh"])]
     for key, label in (("slam_ate_pre_kidnap_m", "SLAM ATE before the kidnap (m)"),
+                       ("slam_ate_post_kidnap_m", "SLAM ATE after the kidnap (m)"),
                        ("slam_ate_all_m", "SLAM ATE whole run (m)"),
                        ("odometry_ate_pre_kidnap_m", "odometry ATE before the kidnap (m)"),
+                       ("odometry_ate_post_kidnap_m", "odometry ATE after the kidnap (m)"),
+                       ("slam_gain_pre_kidnap_x", "odometry / SLAM ATE before the kidnap (x)"),
+                       ("slam_reanchors", "SLAM re-anchors (localizer fixes)"),
                        ("reloc_error_m", "re-localization error (m)"), ("reloc_time_s", "re-localization time (s)"),
                        ("localizer_error_pre_kidnap_m", "localizer error before the kidnap, median (m)"),
                        ("aps_mapped", "APs mapped by SLAM"), ("ap_error_median_m", "AP position error, median (m)"),
@@ -350,8 +385,13 @@ def summary_rows(a: dict) -> list[tuple[str, str]]:
             rows.append((label, f"missing: {a['missing']['slam']}"))
         elif key.startswith(("reloc", "localizer")) and "reloc" in a["missing"]:
             rows.append((label, f"missing: {a['missing']['reloc']}"))
-    rows.append(("device errors", "missing: " + a["missing"]["devices"] if "devices" in a["missing"] else
-                 _fmt({n: f"({x:.2f}, {y:.2f})" for n, x, y in a.get("devices", [])})))
+    for key, label in (("devices_mapped", "devices mapped (IoT mapper)"),
+                       ("device_error_median_m", "device position error, median (m)"),
+                       ("device_errors_m", "device errors (m)")):
+        if key in s:
+            rows.append((label, _fmt(s[key])))
+    if "devices" in a["missing"]:
+        rows.append(("device errors", "missing: " + a["missing"]["devices"]))
     for k, v in s.items():
         if k.startswith("bearing_median_err_deg"):
             rows.append((f"median AoA error, {k[len('bearing_median_err_deg['):-1]} (deg)", _fmt(v)))
@@ -413,7 +453,12 @@ def write_report(a: dict, out_dir: Path) -> Path:
     if "devices" in a["missing"]:
         parts.append(missing("device map: " + a["missing"]["devices"]))
     else:
-        parts.append("<p>Devices: " + e(", ".join(f"{n} ({x:.2f}, {y:.2f})" for n, x, y in a["devices"])) + "</p>")
+        errs = a.get("device_err", {})
+        by_mac = {d.mac.lower(): d.id for d in a["scene"].devices}
+        parts.append("<p>IoT mapper estimates (2-sigma ellipses on the floor plan): " + e(", ".join(
+            f"{by_mac.get(n.lower(), n + ' (an AP)')} ({x:.2f}, {y:.2f})"
+            + (f" error {errs[by_mac[n.lower()]]:.2f} m" if n.lower() in by_mac else "")
+            for n, x, y, _ in a["devices"])) + "</p>")
 
     parts.append('<h2 id="bearing-cdf">Bearing error CDF per algorithm</h2>')
     if any(len(v) for v in a["bearing_errs"].values()):

@@ -34,7 +34,7 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
     cfg = DemoConfig.load(scenario, config_path)
     if duration_s is None:
         duration_s = cfg.quick_duration_s if quick else cfg.duration_s
-    out_dir = Path(out) / scenario
+    out_dir = Path(out).resolve() / scenario     # children run in their own cwd: every path absolute
     if (out_dir / "run").exists():
         shutil.rmtree(out_dir / "run")
     scene = derive_scene(cfg, cfg.quick_max_aps if quick else cfg.max_aps)
@@ -66,6 +66,7 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
         failure = sup.failure
     epoch = read_epoch(plan.registry)
     left = sup.leftover_pids()
+    _dump_recording(rec.rec, out_dir / "run")
     from wiros.demo.report import analyse, print_summary, write_report
     analysis = analyse(cfg, plan, rec, epoch, duration_s, out_dir, failure=failure, wall_s=wall_s,
                        children=sup.children, recorder_error=rec.error)
@@ -74,6 +75,19 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
     print(f"wiros demo: report {report}" + (f"; leftover processes {left}" if left else "; no process left behind"))
     (out_dir / "summary.json").write_text(json.dumps(analysis["summary"], indent=2, default=str))
     return DemoResult(out_dir, report, analysis["summary"], left, failure)
+
+
+def _dump_recording(r, run_dir: Path) -> None:
+    """The recorded bearings and odometry as CSV (run/bearings.csv, run/odom.csv) for offline replay."""
+    with open(run_dir / "bearings.csv", "w") as f:
+        f.write("topic,t,rx_id,txmac,aoa_rad,sigma_rad,rssi_dbm,chan\n")
+        for topic, rows in sorted(r.bearings.items()):
+            for row in rows:
+                f.write(",".join([topic, *(repr(v) if isinstance(v, float) else str(v) for v in row[:7])]) + "\n")
+    with open(run_dir / "odom.csv", "w") as f:
+        f.write("t,x,y,yaw\n")
+        for row in r.odom.get("/odom", []):
+            f.write(",".join(repr(float(v)) for v in row) + "\n")
 
 
 def _start_with_progress(sup, progress: bool) -> None:

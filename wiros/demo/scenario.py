@@ -6,23 +6,20 @@ scenario is where calibration is exercised). The *kidnap* teleports the robot at
 then on the ground truth follows the same loop ``kidnap.shift_s`` seconds further along, while the wheel odometry
 keeps integrating its own increments and never sees the jump (that is what makes it a kidnapping).
 
-The simulator has no teleport event in a trajectory spec yet, so the kidnap is applied here through
-:func:`apply_kidnap` (the routers get it via :mod:`wiros.demo.source`).
+The kidnap is applied through :meth:`wiros.sim.Simulator.teleport` by :func:`apply_kidnap` (the routers get it via
+:mod:`wiros.demo.source`, the odometry publisher via :mod:`wiros.demo.odom`).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from wiros.errors import InputFileError, ParameterError
-from wiros.sim.motion import OdometryNoise, Trajectory, odometry
 
 SCENARIOS = ("slam", "kidnapped", "iot", "enterprise", "calibration")
 
@@ -73,6 +70,7 @@ class DemoConfig:
     ssh: str = "auto"                # auto (real sshd when root and /usr/sbin/sshd exist) | sshd | paramiko
     start_lead_s: float = 3.0        # simulated time starts this long after the routers are launched
     impairments: dict = field(default_factory=lambda: {"chain_offsets": False})
+    devices: list[dict] = field(default_factory=list)    # extra static transmitters added to the scene (IoT mapper)
     source: str = ""
 
     @classmethod
@@ -146,7 +144,8 @@ def derive_scene(cfg: DemoConfig, max_aps: int = 0) -> dict[str, Any]:
         r["bw_mhz"] = cfg.bw_mhz
         r["rate_hz"] = cfg.robot_rate_hz
         r.setdefault("rx_id", f"127.0.0.{j + 2}")
-    for d in data.get("devices") or []:
+    data["devices"] = [*(data.get("devices") or []), *(dict(d) for d in cfg.devices)]
+    for d in data["devices"]:
         d["bw_mhz"] = cfg.bw_mhz
         d["rate_hz"] = cfg.device_rate_hz
     data["impairments"] = {**(data.get("impairments") or {}), **cfg.impairments}
@@ -157,52 +156,11 @@ def derive_scene(cfg: DemoConfig, max_aps: int = 0) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------------------------
 # The kidnap
 
-def kidnapped_trajectory(truth: Trajectory, at_s: float, shift_s: float) -> Trajectory:
-    """``truth`` until ``at_s``; afterwards ``truth(t + shift_s)`` (an instantaneous teleport at ``at_s``)."""
-    t = truth.t
-    before = t < at_s
-    t_after = t[~before]
-    poses_after = np.stack([np.interp(t_after + shift_s, t, truth.poses[:, i], right=np.nan) for i in range(3)], -1)
-    if np.isnan(poses_after).any():   # past the trajectory's end: hold the last pose
-        poses_after = np.where(np.isnan(poses_after), truth.poses[-1], poses_after)
-    # a sample just before the teleport instant, so interpolation jumps instead of sliding across the map
-    p_before = np.array([np.interp(at_s - 1e-6, t, truth.poses[:, i]) for i in range(3)])
-    t_new = np.concatenate([t[before], [at_s - 1e-6], t_after])
-    poses = np.concatenate([truth.poses[before], p_before[None], poses_after])
-    order = np.argsort(t_new, kind="stable")
-    return Trajectory(t_new[order], poses[order])
-
-
-def kidnapped_odometry(truth: Trajectory, kidnapped: Trajectory, at_s: float, noise: OdometryNoise,
-                       rng: np.random.Generator) -> Trajectory:
-    """Wheel odometry of the kidnapped robot: the increments of ``kidnapped`` except across the teleport."""
-    t = kidnapped.t
-    p = kidnapped.poses.copy()
-    k = int(np.searchsorted(t, at_s))          # first sample after the jump
-    if 0 < k < len(t):
-        # rigidly move the post-kidnap part so it continues from the pre-kidnap pose: no jump in the increments
-        a, b = p[k - 1], p[k]
-        dyaw = a[2] - b[2]
-        c, s = math.cos(dyaw), math.sin(dyaw)
-        rel = p[k:, :2] - b[:2]
-        p[k:, 0] = a[0] + c * rel[:, 0] - s * rel[:, 1]
-        p[k:, 1] = a[1] + s * rel[:, 0] + c * rel[:, 1]
-        p[k:, 2] = p[k:, 2] + dyaw
-    return odometry(Trajectory(t, p), noise, rng)
-
-
 def apply_kidnap(sim: Any, spec: KidnapSpec) -> None:
-    """Teleport ``spec.robot`` of a :class:`wiros.sim.Simulator` (its truth and odometry) at ``spec.at_s``.
-
-    Uses the simulator's trajectory tables directly: it has no public trajectory setter or teleport event yet.
-    """
-    robot = sim.radio(spec.robot)
-    truth = sim.trajectory(robot.id)
-    new = kidnapped_trajectory(truth, spec.at_s, spec.shift_s)
-    rng = np.random.default_rng([sim.seed, 11, sim.scene.robots.index(robot)])
-    sim._trajectories[robot.id] = new
-    sim._odometry[robot.id] = kidnapped_odometry(truth, new, spec.at_s, OdometryNoise.from_dict(robot.odometry), rng)
+    """Teleport ``spec.robot`` of a :class:`wiros.sim.Simulator` at ``spec.at_s`` to where its loop would be
+    ``spec.shift_s`` later (:meth:`~wiros.sim.Simulator.teleport`; the odometry does not see the jump)."""
+    sim.teleport(spec.robot, spec.at_s, to_time_s=spec.at_s + spec.shift_s)
 
 
 __all__ = ["DemoConfig", "KidnapSpec", "SCENARIOS", "apply_kidnap", "available_demo_scenarios", "derive_scene",
-           "kidnapped_odometry", "kidnapped_trajectory", "shipped_scene_path"]
+           "shipped_scene_path"]

@@ -129,6 +129,18 @@ class ScanResult:
         return self.rssi_dbm - self.noise_dbm
 
 
+def _rigid_continue(poses: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """``poses`` (N, 3) moved rigidly so the first one lands on ``start`` (x, y, yaw): same relative motion."""
+    dyaw = float(start[2] - poses[0, 2])
+    c, s = math.cos(dyaw), math.sin(dyaw)
+    rel = poses[:, :2] - poses[0, :2]
+    out = np.empty_like(poses)
+    out[:, 0] = start[0] + c * rel[:, 0] - s * rel[:, 1]
+    out[:, 1] = start[1] + s * rel[:, 0] + c * rel[:, 1]
+    out[:, 2] = poses[:, 2] + dyaw
+    return out
+
+
 def nfft_half(bw_mhz: int) -> int:
     return int(round(bw_mhz * 3.2)) // 2
 
@@ -177,6 +189,55 @@ class Simulator:
             rng = np.random.default_rng([self.seed, 11, self.scene.robots.index(r)])
             self._odometry[r.id] = odometry(self._trajectories[r.id], OdometryNoise.from_dict(r.odometry), rng)
         return self._odometry[r.id]
+
+    def set_trajectory(self, robot: str, truth: Trajectory, odometry_: Trajectory | None = None) -> None:
+        """Replace a robot's ground-truth trajectory (and its odometry; ``None`` = re-derived from the new truth)."""
+        r = self.radio(robot)
+        if r.id not in self._trajectories:
+            raise ParameterError(f"radio {r.id!r} is not a robot")
+        t = np.asarray(truth.t, float)
+        if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) < 0) or np.asarray(truth.poses).shape != (len(t), 3):
+            raise ParameterError("a trajectory needs >= 2 time-ordered samples and (N, 3) poses")
+        self._trajectories[r.id] = truth
+        self._odometry.pop(r.id, None)
+        if odometry_ is not None:
+            self._odometry[r.id] = odometry_
+        self._ahead.clear()                       # look-ahead batches were synthesised along the old path
+
+    def teleport(self, robot: str, t_s: float, *, pose: tuple[float, float, float] | None = None,
+                 to_time_s: float | None = None) -> None:
+        """Kidnap ``robot`` at ``t_s``: its truth jumps, its wheel odometry does not see the jump.
+
+        Give exactly one target: ``to_time_s`` resumes along the robot's own trajectory from where it is at that time
+        (truth(t) becomes truth(t - t_s + to_time_s) for t >= t_s; e.g. further along a loop), or ``pose``
+        (x, y, yaw_rad) where it lands and keeps driving the same relative motion. The odometry keeps integrating
+        the new truth's increments except across the jump (seeded like :meth:`odometry`).
+        """
+        if (pose is None) == (to_time_s is None):
+            raise ParameterError("teleport needs exactly one of pose and to_time_s")
+        r = self.radio(robot)
+        if r.id not in self._trajectories:
+            raise ParameterError(f"radio {r.id!r} is not a robot")
+        old = self.trajectory(r.id)
+        t = old.t
+        before = t < t_s
+        t_after = t[~before]
+        p_jump = np.array([np.interp(t_s - 1e-6, t, old.poses[:, i]) for i in range(3)])
+        if to_time_s is not None:
+            tq = t_after - t_s + float(to_time_s)
+            after = np.stack([np.interp(tq, t, old.poses[:, i]) for i in range(3)], -1)   # held past the end
+        else:
+            after = _rigid_continue(old.poses[~before], np.asarray(pose, float))
+        new = Trajectory(np.concatenate([t[before], [t_s - 1e-6], t_after]),
+                         np.concatenate([old.poses[before], p_jump[None], after]))
+        # odometry: the new truth with the post-jump part moved rigidly back onto the pre-jump pose (no jump)
+        k = int(before.sum()) + 1
+        glued = new.poses.copy()
+        if k < len(glued):
+            glued[k:] = _rigid_continue(glued[k:], glued[k - 1])
+        rng = np.random.default_rng([self.seed, 11, self.scene.robots.index(r)])
+        odo = odometry(Trajectory(new.t, glued), OdometryNoise.from_dict(r.odometry), rng)
+        self.set_trajectory(r.id, new, odo)
 
     def pose(self, key: str, t: float) -> np.ndarray:
         """Array pose (x, y, yaw_rad) of a radio at time t."""

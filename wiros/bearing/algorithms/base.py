@@ -153,9 +153,11 @@ def pick_direct_path(power: np.ndarray, grid: Grid, rel_threshold: float = 0.5) 
 def local_maxima_2d(power: np.ndarray, periodic_theta: bool) -> tuple[np.ndarray, np.ndarray]:
     """Indices (i_theta, j_range) of strict-enough 2-D local maxima (>= all 8 neighbours), excluding the first and
     last range bins (a peak there is the grid edge, not a path) and, for a non-periodic θ grid, the θ edges."""
-    pad = np.pad(power, ((1, 1), (1, 1)), mode="wrap" if periodic_theta else "constant", constant_values=-np.inf)
-    if periodic_theta:
+    if periodic_theta:      # np.pad takes constant_values only with mode="constant"
+        pad = np.pad(power, ((1, 1), (1, 1)), mode="wrap")
         pad[:, 0] = pad[:, -1] = -np.inf
+    else:
+        pad = np.pad(power, ((1, 1), (1, 1)), mode="constant", constant_values=-np.inf)
     n_t, n_r = power.shape
     is_max = np.ones(power.shape, bool)
     for di in (-1, 0, 1):

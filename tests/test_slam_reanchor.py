@@ -1,0 +1,60 @@
+"""SLAM re-anchoring on a kidnap: global fixes that jump away (and stay consistent) start a new segment."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wiros_slam import ApSpec, SlamBackend, SlamConfig
+
+
+def _truth(t: np.ndarray, kidnap_s: float) -> np.ndarray:
+    """Drives +x at 1 m/s; at ``kidnap_s`` it is carried to (40, 20) facing +y and keeps driving (+y)."""
+    p = np.zeros((len(t), 3))
+    pre = t < kidnap_s
+    p[pre, 0] = t[pre]
+    p[~pre] = np.column_stack([np.full((~pre).sum(), 40.0), 20.0 + (t[~pre] - kidnap_s),
+                               np.full((~pre).sum(), np.pi / 2)])
+    return p
+
+
+def test_kidnap_fixes_start_a_new_segment_at_the_fixed_pose():
+    rng = np.random.default_rng(4)
+    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    dt, kidnap = 0.1, 10.0
+    t = np.arange(0.0, 20.0, dt)
+    truth = _truth(t, kidnap)
+    anchored = []
+    for i, ti in enumerate(t):
+        be.add_odometry(float(ti), float(ti), 0.0, 0.0)     # odometry never sees the jump: keeps going +x
+        if i % 2 == 0 and ti > 1.0:                          # 5 Hz fixes (0.5 m noise), 1 s late like the localizer
+            tf = ti - 1.0
+            xy = _truth(np.array([tf]), kidnap)[0, :2] + rng.normal(0, 0.5, 2)
+            if be.offer_fix(float(tf), xy, np.eye(2) * 0.25):
+                anchored.append(float(tf))
+    be.flush()
+    assert len(anchored) == 1 and kidnap < anchored[0] < kidnap + 5.0      # once, within seconds of the kidnap
+    assert be.stats["reanchors"] == 1 and len(be.segments()) == 2
+    kt, kp = be.keyframes()
+    ref = _truth(kt, kidnap)
+    pre = kt < kidnap
+    assert np.max(np.hypot(*(kp[pre, :2] - ref[pre, :2]).T)) < 0.05           # first segment: the odometry
+    new = kt >= be.segment_starts_s[0]
+    err = np.hypot(*(kp[new, :2] - ref[new, :2]).T)
+    assert np.median(err) < 1.0, err                                          # second segment: at the fixes
+    assert abs(np.angle(np.exp(1j * (kp[new, 2][-1] - np.pi / 2)))) < 0.5     # heading from the rigid fit
+    _, pose, _ = be.current_pose()
+    assert np.hypot(pose.x() - 40.0, pose.y() - (20.0 + t[-1] - kidnap)) < 1.5
+
+
+def test_agreeing_or_inconsistent_fixes_do_not_reanchor():
+    rng = np.random.default_rng(5)
+    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
+        be.add_odometry(float(ti), float(ti), 0.0, 0.0)
+        if i % 2 == 0:
+            if ti < 10.0:      # agrees with the odometry
+                assert not be.offer_fix(float(ti), np.array([ti, 0.0]) + rng.normal(0, 1.0, 2), np.eye(2))
+            else:              # far but wildly scattered (a lost localizer): not a consistent jump
+                assert not be.offer_fix(float(ti), rng.uniform(-50, 50, 2) + [100.0, 0.0], np.eye(2))
+    assert be.stats["reanchors"] == 0 and len(be.segments()) == 1 and be.stats["fixes_in"] == 100
+    assert not be.offer_fix(float("nan"), np.zeros(2), np.eye(2))
