@@ -179,14 +179,8 @@ def _zip(tmp: Path, members: dict[str, bytes]) -> Path:
     return p
 
 
-# Known defects in loaders this suite does not own (reported; strict: these start failing once fixed, then drop them)
-KNOWN_BUGS = {
-    "array binary": "wiros/arrays.py ArrayGeometry.from_yaml lets UnicodeDecodeError escape",
-    "array is a directory": "wiros/arrays.py ArrayGeometry.from_yaml lets IsADirectoryError escape",
-    "aps binary (kidnapped)": "apps/kidnapped/aps.py load_aps lets UnicodeDecodeError escape",
-    "aps binary (slam)": "apps/slam/io.py read_aps_yaml lets UnicodeDecodeError escape",
-    "aps bad yaw (slam)": "apps/slam/io.py read_aps_yaml: float(yaw_deg) ValueError escapes",
-}
+# Loaders with known defects would be listed here as strict xfails (they start failing once fixed); none now.
+KNOWN_BUGS: dict[str, str] = {}
 
 
 def _params():

@@ -82,16 +82,9 @@ class ArrayGeometry:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "ArrayGeometry":
-        import yaml
+        from wiros.io import read_yaml
 
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except FileNotFoundError as exc:
-            raise InputFileError(path, "file not found") from exc
-        except yaml.YAMLError as exc:
-            raise InputFileError(path, f"not valid YAML: {exc}") from exc
-        return cls.from_dict(data, str(path))
+        return cls.from_dict(read_yaml(path), str(path))
 
     def to_yaml(self, path: str | Path) -> None:
         import yaml

@@ -10,6 +10,7 @@ import numpy as np
 
 from wiros.arrays import PRESETS, load_array
 from wiros.errors import InputFileError, WirosError
+from wiros.io import read_yaml
 
 
 @dataclass(frozen=True)
@@ -26,15 +27,8 @@ class AccessPoint:
 
 def load_aps(path: str | Path) -> list[AccessPoint]:
     """Read the APS YAML; raises :class:`InputFileError` naming the file and the bad entry."""
-    import yaml
-
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise InputFileError(path, "file not found") from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise InputFileError(path, f"cannot read YAML: {exc}") from None
+    data = read_yaml(path)
     if not isinstance(data, dict) or not isinstance(data.get("aps"), list) or not data["aps"]:
         raise InputFileError(path, "expected a mapping with a non-empty list 'aps'")
     out = []

@@ -20,6 +20,7 @@ import yaml
 
 from wiros.arrays import load_array
 from wiros.errors import InputFileError, WirosError
+from wiros.io import read_yaml
 
 from .backend import ApSpec
 
@@ -73,12 +74,7 @@ def _array_is_linear(spec: object, path: Path) -> bool:
 def read_aps_yaml(path: str | Path) -> list[ApSpec]:
     """APs from an APS YAML (``aps: [{id, rx_id, mac, position?, yaw_deg?, array?}]``)."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise InputFileError(path, f"cannot open: {exc}") from None
-    except yaml.YAMLError as exc:
-        raise InputFileError(path, f"not valid YAML: {exc}") from None
+    doc = read_yaml(path)
     if not isinstance(doc, dict) or not isinstance(doc.get("aps"), list):
         raise InputFileError(path, "expected a mapping with a list under 'aps'")
     out = []
@@ -94,8 +90,12 @@ def read_aps_yaml(path: str | Path) -> list[ApSpec]:
             except (TypeError, ValueError, IndexError):
                 raise InputFileError(path, f"aps[{i}]: position must be [x, y]") from None
         yaw = e.get("yaw_deg")
+        try:
+            yaw = None if yaw is None else float(yaw)
+        except (TypeError, ValueError):
+            raise InputFileError(path, f"aps[{i}]: yaw_deg must be a number, got {yaw!r}") from None
         out.append(ApSpec(id=ap_id, rx_id=str(e.get("rx_id", ap_id)), mac=str(e["mac"]).lower(), xy_m=xy,
-                          yaw_rad=None if yaw is None else math.radians(float(yaw)),
+                          yaw_rad=None if yaw is None else math.radians(yaw),
                           array_linear=_array_is_linear(e.get("array"), path)))
     return out
 

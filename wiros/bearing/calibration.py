@@ -419,13 +419,17 @@ def load_calibration(path: str | Path, expect_key: tuple[str, int, int] | None =
     return cal
 
 
+MAX_MISSING_KEYS = 256
+
+
 class CalibrationStore:
     """Calibrations by (rx_id, chan, bw), from files and/or directories. ``resolve`` returns None for a missing
     key and records it in ``missing`` (for the status topic); a calibration with an empty rx_id matches any rx."""
 
     def __init__(self, calibrations: Iterable[Calibration] = ()) -> None:
         self._by_key: dict[tuple[str, int, int], Calibration] = {}
-        self.missing: set[tuple[str, int, int]] = set()
+        # keys asked for but not loaded (for the status topic); bounded, most recent kept
+        self.missing: dict[tuple[str, int, int], None] = {}
         for c in calibrations:
             self.add(c)
 
@@ -453,7 +457,11 @@ class CalibrationStore:
     def resolve(self, rx_id: str, chan: int, bw_mhz: int) -> Calibration | None:
         cal = self._by_key.get((rx_id, int(chan), int(bw_mhz))) or self._by_key.get(("", int(chan), int(bw_mhz)))
         if cal is None:
-            self.missing.add((rx_id, int(chan), int(bw_mhz)))
+            key = (rx_id, int(chan), int(bw_mhz))
+            self.missing.pop(key, None)
+            self.missing[key] = None
+            while len(self.missing) > MAX_MISSING_KEYS:
+                del self.missing[next(iter(self.missing))]
         return cal
 
 
