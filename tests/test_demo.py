@@ -77,7 +77,7 @@ def test_quick_demo_end_to_end(tmp_path):
     r = subprocess.run([WIROS, "demo", "--quick", "--out", str(out), "--no-progress"], capture_output=True,
                        text=True, timeout=360)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    d = out / "slam"
+    d = out / "office"
     html = (d / "report.html").read_text()
     from wiros.demo.report import SECTIONS
     for sec in SECTIONS:

@@ -58,3 +58,52 @@ def test_agreeing_or_inconsistent_fixes_do_not_reanchor():
                 assert not be.offer_fix(float(ti), rng.uniform(-50, 50, 2) + [100.0, 0.0], np.eye(2))
     assert be.stats["reanchors"] == 0 and len(be.segments()) == 1 and be.stats["fixes_in"] == 100
     assert not be.offer_fix(float("nan"), np.zeros(2), np.eye(2))
+
+
+def _drive_with_kidnap_fixes(be: SlamBackend, fix_cov: np.ndarray, status: str | None, kidnap: float = 10.0,
+                             offset: np.ndarray | None = None) -> list[float]:
+    """Odometry along +x; 5 Hz fixes of the kidnapped truth (exact, plus ``offset``); the times that re-anchored."""
+    anchored = []
+    for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
+        be.add_odometry(float(ti), float(ti), 0.0, 0.0)
+        if i % 2 == 0 and ti > 1.0:
+            tf = ti - 1.0
+            xy = _truth(np.array([tf]), kidnap)[0, :2] + (0.0 if offset is None else offset)
+            if be.offer_fix(float(tf), xy, fix_cov, status):
+                anchored.append(float(tf))
+    return anchored
+
+
+def test_fixes_that_are_not_tracking_or_too_uncertain_do_not_reanchor():
+    # the same consistent 40 m jump that re-anchors with a confident, tracking source ...
+    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    assert len(_drive_with_kidnap_fixes(be, np.eye(2) * 0.25, "tracking")) == 1
+    # ... is ignored while the localizer is lost / waiting
+    for status in ("lost", "waiting"):
+        be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+        assert _drive_with_kidnap_fixes(be, np.eye(2) * 0.25, status) == []
+        assert be.stats["reanchors"] == 0 and be.stats["fixes_untrusted"] > 0 and len(be.segments()) == 1
+    # ... and when the fix's own sigma (15 m on one axis) makes the jump < 3 sigma
+    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    assert _drive_with_kidnap_fixes(be, np.diag([0.25, 225.0]), "tracking") == []
+    assert be.stats["reanchors"] == 0 and be.stats["fixes_untrusted"] > 0
+
+
+def test_fixes_next_to_an_ap_do_not_reanchor():
+    # an AP (known position) right where the post-kidnap fixes land: AoA fixes there are ill-conditioned
+    ap_near = ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01", xy_m=np.array([40.5, 25.0]))
+    be = SlamBackend([ap_near], "robot", None, SlamConfig())
+    kidnap = 10.0
+    anchored = []
+    for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
+        be.add_odometry(float(ti), float(ti), 0.0, 0.0)
+        if i % 2 == 0 and ti > 1.0:
+            tf = ti - 1.0
+            # the localizer's fixes collapse onto the AP once the truth passes it
+            xy = _truth(np.array([tf]), kidnap)[0, :2] if tf < kidnap else np.array([40.5, 25.0]) + 0.2
+            if be.offer_fix(float(tf), xy, np.eye(2) * 0.25, "tracking"):
+                anchored.append(float(tf))
+    assert anchored == [] and be.stats["reanchors"] == 0 and be.stats["fixes_untrusted"] > 0
+    # the true fixes (which reach the AP only 5 s after the kidnap) re-anchor before that
+    be = SlamBackend([ap_near], "robot", None, SlamConfig())
+    assert len(_drive_with_kidnap_fixes(be, np.eye(2) * 0.25, "tracking")) == 1

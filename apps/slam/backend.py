@@ -130,6 +130,8 @@ class SlamConfig:
     reanchor_jump_m: float = 4.0           # a relocalization fix this far from the SLAM pose ...
     reanchor_hold_s: float = 2.0           # ... consistently for this long starts a new segment (kidnap)
     reanchor_max_spread_m: float = 2.0     # ... the fixes of that window agree with the odometry within this
+    reanchor_jump_sigmas: float = 3.0      # ... only fixes whose jump exceeds this many of their own sigmas count
+    reanchor_min_ap_dist_m: float = 1.5    # ... and none within this of an AP (mapped or known): ill-conditioned
 
     def __post_init__(self) -> None:
         if self.robust not in ("cauchy", "huber", "none"):
@@ -212,7 +214,8 @@ class SlamBackend:
         self.update_times_s: list[float] = []
         self.stats: dict[str, int] = {k: 0 for k in (
             "bearings_in", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
-            "dropped_bad_value", "gated", "factors", "buffered", "ap_initialised", "fixes_in", "reanchors")}
+            "dropped_bad_value", "gated", "factors", "buffered", "ap_initialised", "fixes_in", "fixes_untrusted",
+            "reanchors")}
 
     # ------------------------------------------------------------------ inputs
     def add_odometry(self, t: float, x: float, y: float, yaw: float) -> int | None:
@@ -263,10 +266,15 @@ class SlamBackend:
             self.isam.update()
         self._refresh_estimates()
 
-    def offer_fix(self, t: float, xy_m: np.ndarray, cov_xy: np.ndarray) -> bool:
+    def offer_fix(self, t: float, xy_m: np.ndarray, cov_xy: np.ndarray, status: str | None = None) -> bool:
         """A global position fix (e.g. the kidnapped localizer's ``initialpose``). Returns True if it re-anchored.
 
-        Fixes that agree with the SLAM pose are ignored. When fixes stay more than ``reanchor_jump_m`` away for
+        Only trustworthy fixes are considered (the others count in ``stats["fixes_untrusted"]``): the source's
+        ``status`` must be ``tracking`` when given, the jump from the SLAM pose must exceed ``reanchor_jump_sigmas``
+        times the fix's own sigma (largest axis of ``cov_xy``), and the fix must not lie within
+        ``reanchor_min_ap_dist_m`` of an AP (mapped estimate or known position): bearings to an AP the robot is next
+        to constrain almost nothing, and AoA fixes there collapse onto the AP. Fixes that agree with the SLAM pose are
+        ignored. When fixes stay more than ``reanchor_jump_m`` away for
         ``reanchor_hold_s`` and agree among themselves (after a rigid fit to the odometry, within
         ``reanchor_max_spread_m``), the robot was moved without its odometry seeing it: the next keyframe starts a new
         segment with a prior at the fitted pose (yaw from the fit; unconstrained when the robot barely moved) and no
@@ -281,8 +289,16 @@ class SlamBackend:
                                         + self.cfg.reanchor_hold_s):
             return False
         slam_xy = self.map_to_odom().compose(self._odom_at(t))
-        if np.hypot(xy[0] - slam_xy.x(), xy[1] - slam_xy.y()) < self.cfg.reanchor_jump_m:
+        jump = float(np.hypot(xy[0] - slam_xy.x(), xy[1] - slam_xy.y()))
+        if jump < self.cfg.reanchor_jump_m:
             self._fixes.clear()
+            return False
+        cov = np.asarray(cov_xy, float).reshape(2, 2)
+        sigma = float(np.sqrt(max(np.max(np.linalg.eigvalsh(0.5 * (cov + cov.T))), 0.0))) if np.all(
+            np.isfinite(cov)) else np.inf
+        if (status is not None and status != "tracking") or jump <= self.cfg.reanchor_jump_sigmas * sigma \
+                or self._near_ap(xy):
+            self.stats["fixes_untrusted"] += 1
             return False
         self._fixes.append((float(t), xy, np.asarray(cov_xy, float).reshape(2, 2)))
         self._fixes = [f for f in self._fixes if f[0] >= t - 3.0 * self.cfg.reanchor_hold_s]
@@ -303,6 +319,14 @@ class SlamBackend:
         self._fixes.clear()
         self.stats["reanchors"] += 1
         return True
+
+    def _near_ap(self, xy: np.ndarray) -> bool:
+        """Is ``xy`` within ``reanchor_min_ap_dist_m`` of an AP (its SLAM estimate, or its APS position)?"""
+        for s in self.aps:
+            for p in (s.xy if s.initialised else None, s.spec.xy_m):
+                if p is not None and np.hypot(*(np.asarray(p, float)[:2] - xy)) < self.cfg.reanchor_min_ap_dist_m:
+                    return True
+        return False
 
     def segments(self) -> list[tuple[float, float]]:
         """(first, last) keyframe time of each segment (a new segment starts at every re-anchor)."""

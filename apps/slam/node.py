@@ -3,7 +3,8 @@
 In: nav_msgs/Odometry (``node.odom_topic``) and rf_msgs/BearingEstimate (``node.bearing_topics``).
 Optionally in: geometry_msgs/PoseWithCovarianceStamped global fixes on ``node.relocalization_topic`` (e.g. the
 kidnapped localizer's ``initialpose``): a consistent jump away from the SLAM pose re-anchors it
-(:meth:`SlamBackend.offer_fix`).
+(:meth:`SlamBackend.offer_fix`); with ``node.relocalization_status_topic`` (std_msgs/String, the localizer's
+``~/status``) only fixes received while it says ``tracking`` count.
 Out: geometry_msgs/PoseWithCovarianceStamped (corrected pose at every odometry message), nav_msgs/Path (optimised
 keyframes), visualization_msgs/MarkerArray (AP map) and geometry_msgs/TransformStamped (map -> odom) on a topic.
 Parameters: wiros/config/slam_node.yaml (``config_file`` parameter), each key overridable as ``slam.<key>`` /
@@ -69,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 value = float(value) if isinstance(value, float) else value
                 slam_d[name] = self.declare_parameter(f"slam.{name}", value).value
+            node_cfg.setdefault("relocalization_status_topic", "")   # std_msgs/String: fixes count when "tracking"
             for name, value in list(node_cfg.items()):
                 node_cfg[name] = self.declare_parameter(f"node.{name}", value).value
             self.p = node_cfg
@@ -85,6 +87,12 @@ def main(argv: list[str] | None = None) -> int:
             fix_topic = node_cfg.get("relocalization_topic", "")
             if fix_topic:       # global fixes (the kidnapped localizer): a consistent jump re-anchors SLAM
                 self.create_subscription(PoseWithCovarianceStamped, fix_topic, self.on_fix, 50)
+            self.fix_status: str | None = None       # None = no status topic: every fix is a candidate
+            status_topic = node_cfg.get("relocalization_status_topic", "")
+            if fix_topic and status_topic:      # the localizer's waiting | tracking | lost
+                from std_msgs.msg import String
+                self.fix_status = "waiting"
+                self.create_subscription(String, status_topic, self.on_fix_status, 10)
             topics = node_cfg.get("bearing_topics") or ["/bearing_estimate"]
             for topic in topics:
                 self.create_subscription(BearingEstimate, topic, self.on_bearing, 200)
@@ -103,9 +111,12 @@ def main(argv: list[str] | None = None) -> int:
         def on_fix(self, msg: Any) -> None:
             p, c = msg.pose.pose.position, msg.pose.covariance
             cov = np.array([[c[0], c[1]], [c[6], c[7]]], float)
-            if self.be.offer_fix(_stamp_s(msg.header.stamp), np.array([p.x, p.y]), cov):
+            if self.be.offer_fix(_stamp_s(msg.header.stamp), np.array([p.x, p.y]), cov, self.fix_status):
                 self.get_logger().warning(f"slam_node: relocalized at ({p.x:.1f}, {p.y:.1f}): new segment "
                                           f"{len(self.be.segment_starts_s) + 1} (kidnap)")
+
+        def on_fix_status(self, msg: Any) -> None:
+            self.fix_status = str(msg.data)
 
         def on_odom(self, msg: Any) -> None:
             p = msg.pose.pose

@@ -1,7 +1,8 @@
-# `wiros demo slam` (the default scenario): the office loop of wiros/sim/scenes/slam.yaml, run live as separate
-# processes on loopback. Keys map 1:1 onto wiros.demo.scenario.DemoConfig.
+# `wiros demo slam`: the 194 m office loop of wiros/sim/scenes/slam.yaml, run live as separate processes on loopback.
+# One loop takes ~200 s at 1 m/s: run it with --duration 240 (the default here; ~8 min of wall time). The default
+# scenario is `office` (demo_office.yaml, a 64 m loop in a minute). Keys map 1:1 onto wiros.demo.scenario.DemoConfig.
 scene: slam                  # shipped scene (or a scene YAML path)
-duration_s: 60.0             # simulated seconds (`--duration` overrides)
+duration_s: 240.0            # simulated seconds (`--duration` overrides); < 200 s does not close the loop
 quick_duration_s: 8.0        # with --quick
 seed: 1                      # simulator seed (every router runs the same scene and seed)
 # load: chosen so the whole graph keeps up on 2 cores

@@ -169,7 +169,8 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
                            "robot_mac": robot.mac, "odom_topic": "/odom",
                            "bearing_topics": [robot_topic, *ap_topics],
                            # the localizer's fixes re-anchor SLAM after the kidnap (a new segment)
-                           "relocalization_topic": "/initialpose" if nodes["localizer"] else ""}}
+                           "relocalization_topic": "/initialpose" if nodes["localizer"] else "",
+                           "relocalization_status_topic": "/localizer/status" if nodes["localizer"] else ""}}
         _merge_dotted(params, cfg.slam_params)
         procs.append({"name": "slam", "node": {"module": NODE_MODULES["slam"], "parameters": params},
                       "ready": {"log_line": "slam_node:", "timeout_s": 90}})

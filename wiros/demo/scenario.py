@@ -21,7 +21,7 @@ import yaml
 
 from wiros.errors import InputFileError, ParameterError
 
-SCENARIOS = ("slam", "kidnapped", "iot", "enterprise", "calibration")
+SCENARIOS = ("office", "slam", "kidnapped", "iot", "enterprise", "calibration")
 
 
 @dataclass

@@ -1,0 +1,49 @@
+# `wiros demo` / `wiros demo office` (the default scenario): the office floor of wiros/sim/scenes/demo_office.yaml
+# (a 64 m corridor loop, six APs 3.5-4.5 m from it, three IoT devices), run live as separate processes on loopback.
+# The robot drives one loop in the minute (1 m/s), so SLAM closes it. Keys map 1:1 onto wiros.demo.scenario.DemoConfig.
+scene: demo_office           # shipped scene (or a scene YAML path)
+duration_s: 60.0             # simulated seconds (`--duration` overrides)
+quick_duration_s: 8.0        # with --quick
+seed: 1                      # simulator seed (every router runs the same scene and seed)
+# load: chosen so the whole graph keeps up on 2 cores
+bw_mhz: 20                   # every radio at 20 MHz (64 subcarriers)
+robot_rate_hz: 15.0          # robot frames per second (heard by every AP router on its channel)
+ap_rate_hz: 10.0             # AP frames per second
+device_rate_hz: 5.0          # IoT device frames per second
+nss_mask: 1                  # report one spatial stream per frame (4 datagrams per frame instead of 16)
+max_aps: 0                   # 0 = every AP of the scene
+quick_max_aps: 3             # APs kept with --quick
+impairments: {chain_offsets: false}   # deployed routers taken as calibrated (calibration has its own scenario)
+# the kidnap: at half time (t = 30 s, robot at the end of the right corridor) the truth jumps 10 s further along
+# the loop (~8 m, round the corner into the top corridor); odometry does not see it. The truth still passes the
+# start again before t = 60 s, so the loop closes.
+kidnap_at_frac: 0.5
+kidnap_shift_s: 10.0
+# bearing nodes (wiros/config/bearing_node.yaml documents every parameter)
+algorithm: rx_svd
+bearing_params: {rssi_threshold_dbm: -95.0, window: 5, window_s: 1.0, n_theta: 181, n_range: 40,
+                 profile_period_s: 2.0}
+offline_algorithms: []       # algorithms compared offline on the recorded CSI ([] = every registered one)
+offline_max_frames: 200      # frames per algorithm (spread over the run)
+csi_params: {}               # AP CSI nodes (wiros/config/csi_node.yaml): they listen on the robot's channel (36)
+# the robot's receiver scans every 8 s and follows the strongest AP (its channel): robot-side bearings to the AP it
+# follows and to the devices on that channel (no MAC lock), and the channel-switch events of the report. It keeps
+# beaconing on 36 (the AP routers listen there).
+robot_csi_params: {channel: 36, scan_period_s: 8.0, scan_settle_s: 1, auto_switch: true, switch_min_dwell_s: 6.0,
+                   switch_margin_db: 3.0, switch_lock_mac: false}
+# SLAM (wiros/config/slam_node.yaml; dotted section.key): live bearing errors are correlated over seconds (scale 2);
+# APs enter the map only with robot-side bearings; the kidnap jumps ~8 m: re-anchor on 4 m held for 3 s, and only
+# on trustworthy fixes (localizer tracking, jump > 3 sigma, not near an AP; see SlamBackend.offer_fix)
+slam_params: {slam.bearing_sigma_scale: 2.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 4.0,
+              slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 2.0}
+localizer_params: {}         # e.g. localizer.sigma_floor_deg: 4.0 (wiros/config/localizer.yaml)
+iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_mapper.yaml)
+# static single-antenna transmitters for the IoT mapper, each on the channel of the AP next to it, so the robot
+# hears it while it follows that AP
+devices:
+  - {id: plug, mac: "02:00:00:00:02:01", position: [8.0, 4.5], array: single, channel: 36, tx_power_dbm: 15}
+  - {id: camera, mac: "02:00:00:00:02:02", position: [19.0, 7.0], array: single, channel: 100, tx_power_dbm: 15}
+  - {id: phone, mac: "02:00:00:00:02:03", position: [11.0, 16.5], array: single, channel: 132, tx_power_dbm: 15}
+nodes: {bearing: true, slam: true, localizer: true, iot: true}
+ssh: auto                    # auto = real sshd when root and /usr/sbin/sshd exist, else paramiko
+start_lead_s: 4.0            # simulated time 0 is this long after the routers are launched
