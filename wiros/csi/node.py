@@ -519,6 +519,8 @@ class CsiNode(Node):
             m.state = self._router_state
         elif s.frame_rate_hz > 0:
             m.state = "streaming"
+        elif s.frames_emitted > 0:        # frames came before and stopped (e.g. the router rebooted)
+            m.state = "stopped"
         else:
             m.state = "starting"
         m.message = self._router_message
