@@ -141,7 +141,6 @@ def test_router_reboot_mid_stream_reconnects_and_flags_stale_calibration(virtual
     assert "STALE" in out + err
 
 
-@pytest.mark.slow
 @pytest.mark.ssh
 @pytest.mark.timeout(90)
 def test_ssh_unreachable_at_start_receives_meanwhile_then_configures(virtual_router_factory, ros_processes,
