@@ -88,7 +88,9 @@ def test_router_reboot_mid_stream_reconnects_and_flags_stale_calibration(virtual
     port = free_udp_port()
     (router,) = virtual_router_factory(1, ssh="sshd", udp_dest=("127.0.0.1", port), scene=_scene(tmp_path),
                                        ids=["r1"], addresses=[RX], reboot_s=5.0)
-    # the watchdog fires (2 s of silence) while the router is still down (5 s): connection refused -> retries
+    # The re-drawn offsets are a pure function of (seed 0, reset count 1): a re-draw the steering-fit detector cannot
+    # see (about 1 in 8, docs/reliability.md) would fail this test every time, never intermittently.
+    # The watchdog fires (2 s of silence) while the router is still down (5 s): connection refused -> retries.
     params = node_params(tmp_path, router, port, reconfigure_after_s=2.0, retry_attempts=30, status_period_s=0.5)
     start_node(ros_processes, params, "/rb")
     with ros_test_node("reboot_e2e_test") as node:
