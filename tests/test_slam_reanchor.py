@@ -107,3 +107,23 @@ def test_fixes_next_to_an_ap_do_not_reanchor():
     # the true fixes (which reach the AP only 5 s after the kidnap) re-anchor before that
     be = SlamBackend([ap_near], "robot", None, SlamConfig())
     assert len(_drive_with_kidnap_fixes(be, np.eye(2) * 0.25, "tracking")) == 1
+
+
+def test_bearings_are_held_off_while_a_jump_is_pending():
+    from types import SimpleNamespace
+    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    kidnap, first_far = 10.0, None
+    for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
+        be.add_bearing(SimpleNamespace(t=float(ti), rx_id="robot", txmac="02:00:00:00:01:01", rssi_dbm=-50.0,
+                                       aoa_rad=0.3, sigma_aoa_rad=0.05))
+        be.add_odometry(float(ti), float(ti), 0.0, 0.0)
+        if i % 2 == 0 and ti > 1.0:
+            tf = ti - 1.0
+            xy = _truth(np.array([tf]), kidnap)[0, :2]
+            if first_far is None and tf >= kidnap:
+                first_far = tf
+            be.offer_fix(float(tf), xy, np.eye(2) * 0.25, "tracking")
+    assert be.stats["reanchors"] == 1
+    # dropped: the bearings from the first far fix to the re-anchor (~2 s at 10 Hz), nothing before the kidnap
+    assert 10 <= be.stats["dropped_suspect"] <= 40, be.stats
+    assert be.stats["robot_side"] + be.stats["dropped_suspect"] + be.stats["dropped_before_odom"] <= 200

@@ -211,11 +211,13 @@ class SlamBackend:
         self._seg_first_kf: list[int] = [0]             # first keyframe of each segment
         self._anchor: tuple[float, gtsam.Pose2, np.ndarray] | None = None   # pending re-anchor (t, pose, sigmas)
         self._fixes: list[tuple[float, np.ndarray, np.ndarray]] = []        # candidate relocalization fixes
+        self._suspect_since: float | None = None    # first of the current run of far fixes (see offer_fix)
+        self._suspect_last = 0.0                    # ... and the latest
         self.update_times_s: list[float] = []
         self.stats: dict[str, int] = {k: 0 for k in (
             "bearings_in", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
-            "dropped_bad_value", "gated", "factors", "buffered", "ap_initialised", "fixes_in", "fixes_untrusted",
-            "reanchors")}
+            "dropped_bad_value", "dropped_suspect", "gated", "factors", "buffered", "ap_initialised", "fixes_in",
+            "fixes_untrusted", "reanchors")}
 
     # ------------------------------------------------------------------ inputs
     def add_odometry(self, t: float, x: float, y: float, yaw: float) -> int | None:
@@ -274,7 +276,8 @@ class SlamBackend:
         times the fix's own sigma (largest axis of ``cov_xy``), and the fix must not lie within
         ``reanchor_min_ap_dist_m`` of an AP (mapped estimate or known position): bearings to an AP the robot is next
         to constrain almost nothing, and AoA fixes there collapse onto the AP. Fixes that agree with the SLAM pose are
-        ignored. When fixes stay more than ``reanchor_jump_m`` away for
+        ignored. From the first fix that jumps away until a re-anchor or an agreeing fix (at most ``5·hold + 5`` s),
+        bearings are dropped (``stats["dropped_suspect"]``): they would attach to possibly kidnapped poses. When fixes stay more than ``reanchor_jump_m`` away for
         ``reanchor_hold_s`` and agree among themselves (after a rigid fit to the odometry, within
         ``reanchor_max_spread_m``), the robot was moved without its odometry seeing it: the next keyframe starts a new
         segment with a prior at the fitted pose (yaw from the fit; unconstrained when the robot barely moved) and no
@@ -292,7 +295,11 @@ class SlamBackend:
         jump = float(np.hypot(xy[0] - slam_xy.x(), xy[1] - slam_xy.y()))
         if jump < self.cfg.reanchor_jump_m:
             self._fixes.clear()
+            self._suspect_since = None
             return False
+        if self._suspect_since is None:         # possibly kidnapped: hold off bearings until this is resolved
+            self._suspect_since = float(t)
+        self._suspect_last = float(t)
         cov = np.asarray(cov_xy, float).reshape(2, 2)
         sigma = float(np.sqrt(max(np.max(np.linalg.eigvalsh(0.5 * (cov + cov.T))), 0.0))) if np.all(
             np.isfinite(cov)) else np.inf
@@ -317,6 +324,7 @@ class SlamBackend:
         self._anchor = (self._odom_t[-1], gtsam.Pose2(float(shift[0]), float(shift[1]), rot),
                         np.array([s_xy, s_xy, s_yaw]))
         self._fixes.clear()
+        self._suspect_since = None
         self.stats["reanchors"] += 1
         return True
 
@@ -438,9 +446,17 @@ class SlamBackend:
         if not self._odom_t:
             return
         t_last = self._odom_t[-1]
+        hold = self.cfg.reanchor_hold_s
+        if self._suspect_since is not None and (t_last - self._suspect_last > 2.0 * hold + 2.0
+                                                or t_last - self._suspect_since > 5.0 * hold + 5.0):
+            self._suspect_since = None          # no re-anchor came of it: use bearings again
         n = 0
         while n < len(self._pending) and self._pending[n][0] <= t_last:
-            self._use_bearing(self._pending[n][2])
+            b = self._pending[n][2]
+            if self._suspect_since is not None and b.t >= self._suspect_since:
+                self.stats["dropped_suspect"] += 1      # the pose it would attach to may be a kidnapped one
+            else:
+                self._use_bearing(b)
             n += 1
         if n:
             del self._pending[:n]

@@ -9,6 +9,13 @@ original WiROS setup) 10 frames / 2 s smear little; for a receiver *on* a turnin
 window cost aoa_only ~8° on the simulated drive), so ``wiros bearings`` defaults to 1 frame. Motion-compensated windows
 (rotating each frame's steering by the odometry yaw change) are not implemented: the pipeline has no odometry input.
 
+Sigma and bandwidth: the estimators' sigma model (``calibrated_sigma``) was fitted at 80 MHz. At lower bandwidth
+reflections arriving within ~c/B of the direct path (15 m at 20 MHz) cannot be separated on the range axis and
+bias the angle by a few degrees, coherently over seconds. The pipeline adds that unresolved-multipath floor in
+quadrature, ``σ² = σ_est² + f(B)²``, with ``f`` from :data:`MULTIPATH_FLOOR_DEG` (fitted by
+bench/bench_sigma_floor.py on simulated scenes with walls so that std(err/σ) ≈ 1; ``multipath_floor=False`` turns
+it off).
+
 Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
 """
 
@@ -26,6 +33,20 @@ from wiros.bearing.calibration import CalibrationStore
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared, preprocess
 from wiros.bearing.types import Bearing
+
+
+# bandwidth (MHz) -> unresolved-multipath sigma floor (deg): the robust fit (1.4826·MAD of err/σ = 1) of
+# bench/bench_sigma_floor.py on the slam, kidnapped, iot and enterprise scenes (bench/RESULTS.md "Bearing sigma
+# floor vs bandwidth").
+# 80 MHz and up: none, the estimators' sigma model is fitted there (bench/RESULTS.md "Bearing estimators").
+MULTIPATH_FLOOR_DEG: dict[int, float] = {20: 6.2, 40: 5.7, 80: 0.0, 160: 0.0}
+
+
+def multipath_floor_rad(bw_mhz: int) -> float:
+    """The sigma floor of :data:`MULTIPATH_FLOOR_DEG` at ``bw_mhz`` (the nearest listed bandwidth below it)."""
+    keys = sorted(MULTIPATH_FLOOR_DEG)
+    k = max([b for b in keys if b <= int(bw_mhz)], default=keys[0])
+    return float(np.deg2rad(MULTIPATH_FLOOR_DEG[k]))
 
 
 DEFAULT_ALGORITHM = "full_svd"   # best measured (bench/RESULTS.md "Bearing estimators"): accurate, direct-path
@@ -52,7 +73,7 @@ class BearingPipeline:
                  rssi_threshold_dbm: float = -65.0, window: int = 10, window_s: float = 2.0,
                  max_transmitters: int = 256, ttl_s: float = 30.0, tx_array: ArrayGeometry | None = None,
                  grid: Grid | None = None, with_profile: bool = False, require_calibration: bool = False,
-                 monitor=None, **estimator_options) -> None:
+                 monitor=None, multipath_floor: bool = True, **estimator_options) -> None:
         self.array = array
         self.algorithm = algorithm
         if algorithm == "aod" and tx_array is not None:
@@ -67,6 +88,7 @@ class BearingPipeline:
         self.tx_array = tx_array
         self.with_profile = bool(with_profile)
         self.require_calibration = bool(require_calibration)
+        self.multipath_floor = bool(multipath_floor)   # add MULTIPATH_FLOOR_DEG[bw] to sigma in quadrature
         self.monitor = monitor           # optional wiros.bearing.stale.CalibrationMonitor, fed calibrated frames
         self.newly_stale: deque = deque(maxlen=64)   # keys the monitor flagged stale (callers pop them)
         self.drops: Counter = Counter()
@@ -139,8 +161,11 @@ class BearingPipeline:
             self._drop("nonfinite_estimate")
             return None
         self.n_out += 1
+        sigma = float(est.sigma_aoa_rad)
+        if self.multipath_floor:
+            sigma = float(min(np.pi, np.hypot(sigma, multipath_floor_rad(int(frame.bw_mhz)))))
         return Bearing(t, rx_id, str(getattr(frame, "txmac", getattr(frame, "tx_mac", ""))).lower(), int(frame.chan),
-                       int(frame.bw_mhz), float(rssi), float(est.aoa_rad), aod, float(est.sigma_aoa_rad),
+                       int(frame.bw_mhz), float(rssi), float(est.aoa_rad), aod, sigma,
                        sigma_aod, self.algorithm, p.calibrated, int(getattr(frame, "seq", 0)), est.profile)
 
     def run(self, frames) -> list[Bearing]:
@@ -152,4 +177,4 @@ class BearingPipeline:
         return len(self._state)
 
 
-__all__ = ["DEFAULT_ALGORITHM", "BearingPipeline"]
+__all__ = ["DEFAULT_ALGORITHM", "MULTIPATH_FLOOR_DEG", "BearingPipeline", "multipath_floor_rad"]

@@ -31,11 +31,13 @@ csi_params: {}               # AP CSI nodes (wiros/config/csi_node.yaml): they l
 # beaconing on 36 (the AP routers listen there).
 robot_csi_params: {channel: 36, scan_period_s: 8.0, scan_settle_s: 1, auto_switch: true, switch_min_dwell_s: 6.0,
                    switch_margin_db: 3.0, switch_lock_mac: false}
-# SLAM (wiros/config/slam_node.yaml; dotted section.key): live bearing errors are correlated over seconds (scale 2);
-# APs enter the map only with robot-side bearings; the kidnap jumps ~8 m: re-anchor on 4 m held for 3 s, and only
-# on trustworthy fixes (localizer tracking, jump > 3 sigma, not near an AP; see SlamBackend.offer_fix)
-slam_params: {slam.bearing_sigma_scale: 2.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 4.0,
-              slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 2.0}
+# SLAM (wiros/config/slam_node.yaml; dotted section.key): the bearing nodes' sigmas include the 20 MHz multipath
+# floor (6.2 deg, wiros.bearing.pipeline.MULTIPATH_FLOOR_DEG, fitted on other scenes with 20-45 m links); this
+# scene's links are 3.5-12 m and its live errors ~2.2 deg median (robust sigma ~3.3 deg, correlated over seconds):
+# scale 0.65 -> ~4 deg. APs enter the map only with robot-side bearings. The kidnap jumps ~8 m: re-anchor on 4 m
+# held for 2 s, only on trustworthy fixes (localizer tracking, jump > 3 sigma, not near an AP; SlamBackend.offer_fix)
+slam_params: {slam.bearing_sigma_scale: 0.65, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 4.0,
+              slam.reanchor_hold_s: 2.0, slam.reanchor_max_spread_m: 2.0}
 localizer_params: {}         # e.g. localizer.sigma_floor_deg: 4.0 (wiros/config/localizer.yaml)
 iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_mapper.yaml)
 # static single-antenna transmitters for the IoT mapper, each on the channel of the AP next to it, so the robot
@@ -43,7 +45,7 @@ iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_ma
 devices:
   - {id: plug, mac: "02:00:00:00:02:01", position: [8.0, 4.5], array: single, channel: 36, tx_power_dbm: 15}
   - {id: camera, mac: "02:00:00:00:02:02", position: [19.0, 7.0], array: single, channel: 100, tx_power_dbm: 15}
-  - {id: phone, mac: "02:00:00:00:02:03", position: [11.0, 16.5], array: single, channel: 132, tx_power_dbm: 15}
+  - {id: phone, mac: "02:00:00:00:02:03", position: [4.5, 10.5], array: single, channel: 132, tx_power_dbm: 15}
 nodes: {bearing: true, slam: true, localizer: true, iot: true}
 ssh: auto                    # auto = real sshd when root and /usr/sbin/sshd exist, else paramiko
 start_lead_s: 4.0            # simulated time 0 is this long after the routers are launched

@@ -31,13 +31,14 @@ csi_params: {}
 # beaconing on 36 (the AP routers listen there).
 robot_csi_params: {channel: 36, scan_period_s: 10.0, scan_settle_s: 1, auto_switch: true, switch_min_dwell_s: 8.0,
                    switch_margin_db: 3.0, switch_lock_mac: false}   # no MAC lock: the IoT devices stay audible
-# SLAM (wiros/config/slam_node.yaml; dotted section.key): live bearing errors are correlated over seconds (scale 2);
+# SLAM (wiros/config/slam_node.yaml; dotted section.key): the bearing nodes' sigmas include the 20 MHz multipath
+# floor (6.2 deg, wiros.bearing.pipeline.MULTIPATH_FLOOR_DEG, fitted on this scene among others): no extra scale;
 # APs enter the map only with robot-side bearings (AP-side-only inits on 30 m of straight corridor came out 9-32 m
 # off with sub-metre claimed sigma); the kidnap jumps ~40 m, the localizer's fixes scatter ~4 m: re-anchor on 8 m
-slam_params: {slam.bearing_sigma_scale: 2.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
+slam_params: {slam.bearing_sigma_scale: 1.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
               slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 3.0}
-# localizer (wiros/config/localizer.yaml): the bearing nodes report sub-degree sigmas, the live errors are ~5 deg
-localizer_params: {localizer.sigma_floor_deg: 4.0}
+# localizer (wiros/config/localizer.yaml): the nodes' sigmas carry the 20 MHz floor (the live errors are ~5 deg)
+localizer_params: {}
 iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_mapper.yaml)
 # static transmitters added to the scene for the IoT mapper (single antenna, on the channel the robot hears early on)
 devices:
