@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rf_msgs.msg import Bearing as BearingMsg
 from rf_msgs.msg import BearingEstimate, CsiStatus, Profile as ProfileMsg, Wifi
@@ -54,6 +53,8 @@ from wiros.bearing.stale import CalibrationMonitor
 from wiros.csi.nexmon import mac_to_bytes
 from wiros.csi.wifi_msg import WifiMessageError, frame_from_wifi_fields
 from wiros.errors import InputFileError, ParameterError, WirosError
+from wiros.params import coerce_types
+from wiros.ros.runtime import run_node
 
 NODE_NAME = "wiros_bearing_node"
 
@@ -107,16 +108,7 @@ def _split_paths(spec: str) -> list[str]:
 
 def validate_config(values: dict) -> BearingNodeConfig:
     """Check every parameter; raises :class:`ParameterError` listing all problems at once."""
-    v = dict(values)
-    problems: list[str] = []
-    for name, (default, _) in PARAMETERS.items():
-        want = type(default)
-        got = v.get(name, default)
-        if want is float and isinstance(got, int) and not isinstance(got, bool):
-            got = float(got)
-        if type(got) is not want:
-            problems.append(f"{name} must be {want.__name__}, got {got!r}")
-        v[name] = got
+    v, problems = coerce_types(PARAMETERS, values)
     if problems:
         raise ParameterError("; ".join(problems))
 
@@ -404,23 +396,7 @@ class BearingNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``bearing_node``; returns the exit status (2 for invalid parameters)."""
     limit_blas_threads(1)
-    rclpy.init(args=args)
-    node = None
-    status = 0
-    try:
-        try:
-            node = BearingNode()
-        except ParameterError as exc:
-            rclpy.logging.get_logger(NODE_NAME).fatal(f"invalid configuration, not starting: {exc}")
-            return 2
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return run_node(BearingNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

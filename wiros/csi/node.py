@@ -30,7 +30,6 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rf_msgs.msg import AccessPoints, ChannelSwitch, CsiStatus, Rssi, Station, Wifi
 from rf_msgs.srv import ConfigureCSI
@@ -44,6 +43,8 @@ from wiros.csi.router import RetryPolicy, RouterClient, RouterWorker, csi_params
 from wiros.csi.source import UdpSource, resolve_ipv4
 from wiros.csi.switching import ChannelSwitchPolicy, DowntimeMeter, SwitchConfig, SwitchRecord
 from wiros.errors import ParameterError
+from wiros.params import coerce_types
+from wiros.ros.runtime import run_node
 
 NODE_NAME = "wiros_csi_node"
 PASSWORD_ENV = "WIROS_SSH_PASSWORD"
@@ -127,14 +128,8 @@ def validate_config(values: dict, env: dict | None = None, node_name: str = NODE
         if not cond:
             problems.append(msg)
 
-    for name, (default, _) in PARAMETERS.items():
-        want = type(default)
-        got = v.get(name, default)
-        if want is float and isinstance(got, int) and not isinstance(got, bool):
-            got = float(got)
-        if type(got) is not want:
-            problems.append(f"{name} must be {want.__name__}, got {got!r}")
-        v[name] = got
+    v, type_problems = coerce_types(PARAMETERS, v)
+    problems += type_problems
     if problems:
         raise ParameterError("; ".join(problems))
     try:
@@ -552,32 +547,7 @@ def _stamp(t: float):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``csi_node``; returns the exit status (2 for invalid parameters)."""
-    rclpy.init(args=args)
-    node: CsiNode | None = None
-    rc = 0
-    try:
-        try:
-            node = CsiNode()
-        except (ParameterError, RouterError) as exc:
-            rclpy.logging.get_logger(NODE_NAME).fatal(f"invalid configuration, not starting: {exc}")
-            return 2
-        except Exception as exc:  # noqa: BLE001 - e.g. a parameter override of the wrong type
-            rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {type(exc).__name__}: {exc}")
-            return 2
-        executor = MultiThreadedExecutor(num_threads=3)
-        executor.add_node(node)
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            executor.shutdown(timeout_sec=1.0)
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    return run_node(CsiNode, NODE_NAME, args, threads=3)
 
 
 if __name__ == "__main__":
