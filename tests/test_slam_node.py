@@ -19,6 +19,10 @@ rf_msgs = pytest.importorskip("rf_msgs.msg", reason="rf_msgs not built (make set
 from ros_helpers import ros_processes, ros_test_node, spin_until  # noqa: E402,F401
 
 
+def _stamp_s(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
 def test_slam_node_publishes(tmp_path, ros_processes):  # noqa: F811
     from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
     from nav_msgs.msg import Odometry, Path
@@ -67,6 +71,8 @@ def test_slam_node_publishes(tmp_path, ros_processes):  # noqa: F811
             o.pose.pose.orientation.z, o.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
             pub_o.publish(o)
             node.executor.spin_once(timeout_sec=0.002)
+            if (i // 5) % 25 == 24:  # let the node catch up so no queue overflows on a loaded machine
+                spin_until(node, lambda: bool(got["pose"]) and _stamp_s(got["pose"][-1]) >= t - 1.0, 10.0)
         assert spin_until(node, lambda: len(got["markers"]) > 0 and len(got["markers"][-1].markers) > 0, 30.0)
         spin_until(node, lambda: False, 1.0)
     assert len(got["pose"]) > 100 and len(got["tf"]) > 100
