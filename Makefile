@@ -6,8 +6,6 @@ VENV     ?= .venv
 STAMPS   := $(VENV)/.wiros-stamps
 MSG_PKG  := msgs/rf_msgs
 MSG_SRCS := $(shell find $(MSG_PKG) -type f -not -name '*~' 2>/dev/null)
-DATA     ?= $(or $(WIROS_DATA),../shared/data)
-DEMO_PCAP = $(DATA)/nexmon/rtac86u_3core_20mhz_ch6.pcap
 
 .PHONY: setup sysdeps venv deps msgs ament sshd test demo clean-stamps
 .DEFAULT_GOAL := setup
@@ -53,7 +51,7 @@ sshd:
 test: setup
 	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
 
-# The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/slam/report.html.
+# The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/office/report.html.
 # DEMO_ARGS, e.g. `make demo DEMO_ARGS="--quick"` or `DEMO_ARGS="kidnapped --duration 30"`.
 DEMO_ARGS ?=
 demo: setup

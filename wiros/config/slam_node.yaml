@@ -44,6 +44,8 @@ slam:
   reanchor_jump_m: 4.0           # relocalization fixes (node.relocalization_topic) this far from the SLAM pose ...
   reanchor_hold_s: 2.0           # ... for this long start a new segment (kidnap): prior at the fix, no odometry across
   reanchor_max_spread_m: 2.0     # ... provided those fixes fit the odometry (rigidly) within this RMS
+  reanchor_jump_sigmas: 3.0      # ... only fixes whose jump exceeds this many of their own sigmas count
+  reanchor_min_ap_dist_m: 1.5    # ... and none within this of an AP (mapped or known): fixes next to an AP are ill-conditioned
 node:
   aps_file: ""                   # APS YAML (required): aps: [{id, rx_id, mac, position?, yaw_deg?, array?}]
   robot_id: robot                # rx_id of the robot's receiver: its bearings are robot-side
@@ -51,6 +53,7 @@ node:
   odom_topic: /odom              # nav_msgs/Odometry in
   bearing_topics: [/bearing_estimate]   # rf_msgs/BearingEstimate in (robot-side and AP-side)
   relocalization_topic: ""       # geometry_msgs/PoseWithCovarianceStamped global fixes (e.g. /initialpose); "" = none
+  relocalization_status_topic: "" # std_msgs/String status of the fix source (the localizer): fixes count only when "tracking"
   pose_topic: ~/pose             # geometry_msgs/PoseWithCovarianceStamped out, frame map, at every odometry message
   path_topic: ~/path             # nav_msgs/Path of the optimised keyframes, at every keyframe
   markers_topic: ~/ap_markers    # visualization_msgs/MarkerArray: AP positions (spheres), yaws (arrows), labels
