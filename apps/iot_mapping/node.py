@@ -39,11 +39,10 @@ def ellipse_points(xy, cov, n_sigma: float = 2.0, n: int = 32) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
     import yaml
     from geometry_msgs.msg import Point, PoseWithCovarianceStamped
     from nav_msgs.msg import Odometry
-    from rclpy.executors import ExternalShutdownException
+    from wiros.ros.runtime import run_node
     from rclpy.node import Node
     from rf_msgs.msg import BearingEstimate
     from visualization_msgs.msg import Marker, MarkerArray
@@ -130,21 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                     arr.markers.append(m)
             self.pub.publish(arr)
 
-    rclpy.init(args=argv)
-    try:
-        node = IotMapperNode()
-    except (SystemExit, Exception) as exc:     # bad parameters: say why, exit non-zero
-        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(IotMapperNode, NODE_NAME, argv)
 
 
 if __name__ == "__main__":

@@ -56,9 +56,8 @@ def pose_msg_fields(xy, cov) -> tuple[list[float], list[float]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from rclpy.executors import ExternalShutdownException
+    from wiros.ros.runtime import run_node
     from rclpy.node import Node
     from rf_msgs.msg import Bearing as UpstreamBearing
     from rf_msgs.msg import BearingEstimate
@@ -137,21 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             self.last_status = self.loc.status
             self.pub_status.publish(String(data=self.loc.status))
 
-    rclpy.init(args=argv)
-    try:
-        node = LocalizerNode()
-    except (SystemExit, Exception) as exc:     # bad parameters / APS file: say why, exit non-zero
-        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(LocalizerNode, NODE_NAME, argv)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
         except WirosError as exc:
             rclpy.logging.get_logger(name).fatal(f"invalid configuration, not starting: {exc}")
             return 2
-        except Exception as exc:  # noqa: BLE001 - e.g. a parameter override of the wrong type
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - e.g. a parameter override of the wrong type
             rclpy.logging.get_logger(name).fatal(f"cannot start: {type(exc).__name__}: {exc}")
             return 2
         executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else None
