@@ -51,7 +51,7 @@ def bearing_from_msg(msg: Any) -> Bearing:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import rclpy
+    from wiros.ros.runtime import run_node
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
     from nav_msgs.msg import Odometry, Path
     from rclpy.node import Node
@@ -180,21 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                     arr.markers.append(m)
             self.pub_markers.publish(arr)
 
-    rclpy.init(args=argv)
-    try:
-        node = SlamNode()
-    except SystemExit as exc:
-        print(exc, file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SlamNode, "slam_node", argv)
 
 
 if __name__ == "__main__":
