@@ -23,6 +23,8 @@ from gtsam.symbol_shorthand import L, X
 
 from wiros.bearing.types import Bearing
 from wiros.errors import ParameterError
+from wiros.poses import interpolate_poses as interp_track
+from wiros.poses import read_pose_csv
 from wiros.factors import ArrayMount, known_pose_prior, robot_bearing_factor
 
 
@@ -61,13 +63,8 @@ class Device:
 
 def interpolate_poses(poses: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Robot (x, y, yaw) at times ``t`` from a (N, 4) ``t,x,y,yaw`` array; NaN outside the pose time span."""
-    out = np.full((len(t), 3), np.nan)
-    inside = (t >= poses[0, 0]) & (t <= poses[-1, 0])
-    ti = t[inside]
-    out[inside, 0] = np.interp(ti, poses[:, 0], poses[:, 1])
-    out[inside, 1] = np.interp(ti, poses[:, 0], poses[:, 2])
-    out[inside, 2] = np.arctan2(np.interp(ti, poses[:, 0], np.sin(poses[:, 3])),
-                                np.interp(ti, poses[:, 0], np.cos(poses[:, 3])))
+    out, inside = interp_track(poses, np.asarray(t, dtype=float))
+    out[~inside] = np.nan
     return out
 
 
@@ -173,22 +170,8 @@ def map_devices(poses: np.ndarray, bearings: list[Bearing], robot_id: str, cfg: 
 
 
 def read_poses_csv(path) -> np.ndarray:
-    """(N, 4) ``t,x,y,yaw`` from a poses CSV (header row)."""
-    import csv
-
-    from wiros.errors import InputFileError
-
-    try:
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        arr = np.array([[float(r["t"]), float(r["x"]), float(r["y"]), float(r["yaw"])] for r in rows])
-    except FileNotFoundError:
-        raise InputFileError(path, "file not found") from None
-    except (KeyError, ValueError, TypeError) as exc:
-        raise InputFileError(path, f"expected columns t,x,y,yaw with numbers: {exc}") from None
-    if arr.ndim != 2 or len(arr) < 2 or not np.all(np.isfinite(arr)):
-        raise InputFileError(path, "need at least two finite pose rows")
-    return arr
+    """(N, 4) ``t,x,y,yaw`` from a poses CSV, at least two rows (:func:`wiros.poses.read_pose_csv`)."""
+    return read_pose_csv(path, min_rows=2)
 
 
 def write_devices_csv(path, devices: list[Device]) -> None:

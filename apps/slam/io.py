@@ -21,36 +21,14 @@ import yaml
 from wiros.arrays import load_array
 from wiros.errors import InputFileError, WirosError
 from wiros.io import read_yaml
+from wiros.poses import read_pose_csv
 
 from .backend import ApSpec
 
 
 def read_odom_csv(path: str | Path) -> np.ndarray:
-    """(N, 4) array of t, x, y, yaw from an ODOM CSV with header ``t,x,y,yaw``; rows sorted by time."""
-    path = Path(path)
-    try:
-        fh = open(path, newline="")
-    except OSError as exc:
-        raise InputFileError(path, f"cannot open: {exc}") from None
-    rows = []
-    with fh:
-        reader = csv.DictReader(fh)
-        cols = [c.strip() for c in (reader.fieldnames or [])]
-        if not {"t", "x", "y", "yaw"} <= set(cols):
-            raise InputFileError(path, f"line 1: header must contain t,x,y,yaw, got {cols}")
-        reader.fieldnames = cols
-        for row in reader:
-            try:
-                vals = [float(row[c]) for c in ("t", "x", "y", "yaw")]
-            except (TypeError, ValueError):
-                raise InputFileError(path, f"line {reader.line_num}: t,x,y,yaw must be numbers") from None
-            if not all(math.isfinite(v) for v in vals):
-                raise InputFileError(path, f"line {reader.line_num}: non-finite value")
-            rows.append(vals)
-    if not rows:
-        raise InputFileError(path, "no odometry rows")
-    data = np.asarray(rows)
-    return data[np.argsort(data[:, 0], kind="stable")]
+    """(N, 4) array of t, x, y, yaw from an ODOM CSV (``t,x,y,yaw``); rows sorted by time."""
+    return read_pose_csv(path, min_rows=1)
 
 
 def write_traj_csv(path: str | Path, t: np.ndarray, poses: np.ndarray) -> None:

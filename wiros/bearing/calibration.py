@@ -47,7 +47,7 @@ from wiros.arrays import ArrayGeometry
 from wiros.bearing.errors import CalibrationError, CalibrationFileError
 from wiros.bearing.preprocess import Prepared
 from wiros.convention import local_bearing, steering_vector, wrap_angle
-from wiros.errors import InputFileError
+from wiros.poses import interpolate_poses, read_pose_csv
 
 FORMAT_NAME = "wiros-calibration"
 FORMAT_VERSION = 1
@@ -89,43 +89,8 @@ class Calibration:
 
 
 def read_poses_csv(path: str | Path) -> np.ndarray:
-    """Poses CSV ``t,x,y,yaw`` (header optional; yaw in rad) -> (N, 4) sorted by t. Typed error on corrupt rows."""
-    path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except FileNotFoundError:
-        raise InputFileError(path, "file not found") from None
-    rows = []
-    for i, line in enumerate(lines, 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        parts = [p.strip() for p in s.split(",")]
-        if i == 1 and not re.match(r"^[-+0-9.eE]+$", parts[0]):
-            continue
-        if len(parts) < 4:
-            raise InputFileError(path, f"line {i}: expected t,x,y,yaw, got {len(parts)} fields")
-        try:
-            vals = [float(p) for p in parts[:4]]
-        except ValueError:
-            raise InputFileError(path, f"line {i}: not numeric: {s!r}") from None
-        if not np.all(np.isfinite(vals)):
-            raise InputFileError(path, f"line {i}: non-finite value")
-        rows.append(vals)
-    if len(rows) < 2:
-        raise InputFileError(path, "needs at least two poses")
-    arr = np.asarray(rows)
-    return arr[np.argsort(arr[:, 0], kind="stable")]
-
-
-def interpolate_poses(poses: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Poses (N, 4: t,x,y,yaw) linearly interpolated at times t (yaw through unwrapping). Returns (xyyaw, inside)."""
-    t = np.asarray(t, float)
-    yaw = np.unwrap(poses[:, 3])
-    out = np.stack([np.interp(t, poses[:, 0], poses[:, 1]), np.interp(t, poses[:, 0], poses[:, 2]),
-                    wrap_angle(np.interp(t, poses[:, 0], yaw))], axis=1)
-    inside = (t >= poses[0, 0]) & (t <= poses[-1, 0])
-    return out, inside
+    """Poses CSV ``t,x,y,yaw`` -> (N, 4) sorted by t, at least two rows (:func:`wiros.poses.read_pose_csv`)."""
+    return read_pose_csv(path, min_rows=2)
 
 
 def expected_aoa(poses: np.ndarray, t: np.ndarray, tx_xy: Sequence[float], mount_yaw_rad: float = 0.0,

@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from wiros.convention import wrap_angle
+from wiros import poses as poses_io
 from wiros.errors import ParameterError
+from wiros.poses import write_pose_csv
 
 MAX_STEPS = 2_000_000
 
@@ -175,15 +177,9 @@ def odometry(traj: Trajectory, noise: OdometryNoise, rng: np.random.Generator) -
     return Trajectory(traj.t.copy(), out)
 
 
-def write_pose_csv(path: str | Path, t: np.ndarray, poses: np.ndarray) -> None:
-    """Write ``t,x,y,yaw`` (yaw in rad, wrapped to [−π, π))."""
-    data = np.column_stack([t, poses[:, 0], poses[:, 1], wrap_angle(poses[:, 2])])
-    np.savetxt(path, data, delimiter=",", header="t,x,y,yaw", comments="", fmt="%.6f")
-
-
 def read_pose_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """(t, poses) from a ``t,x,y,yaw`` CSV."""
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    """(t, poses) from a ``t,x,y,yaw`` CSV (see :func:`wiros.poses.read_pose_csv`)."""
+    data = poses_io.read_pose_csv(path)
     return data[:, 0], data[:, 1:4]
 
 
