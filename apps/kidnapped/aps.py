@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from wiros.arrays import PRESETS, load_array
-from wiros.errors import InputFileError, WirosError
-from wiros.io import read_yaml
+from wiros.aps import read_aps_yaml
 
 
 @dataclass(frozen=True)
@@ -26,31 +23,10 @@ class AccessPoint:
 
 
 def load_aps(path: str | Path) -> list[AccessPoint]:
-    """Read the APS YAML; raises :class:`InputFileError` naming the file and the bad entry."""
-    path = Path(path)
-    data = read_yaml(path)
-    if not isinstance(data, dict) or not isinstance(data.get("aps"), list) or not data["aps"]:
-        raise InputFileError(path, "expected a mapping with a non-empty list 'aps'")
-    out = []
-    for i, entry in enumerate(data["aps"]):
-        try:
-            xy = [float(v) for v in entry["position"]][:2]
-            yaw = math.radians(float(entry.get("yaw_deg", 0.0)))
-            ap_id = str(entry.get("id", entry.get("rx_id")))
-            array = entry.get("array", "rtac86u_ula")
-            if isinstance(array, dict) or (isinstance(array, str) and (array in PRESETS or Path(array).exists())):
-                geom = load_array(array) if isinstance(array, str) else __import__(
-                    "wiros.arrays", fromlist=["ArrayGeometry"]).ArrayGeometry.from_dict(array, str(path))
-                linear = geom.is_linear
-            else:
-                linear = True
-            if len(xy) != 2 or not all(map(math.isfinite, xy + [yaw])):
-                raise ValueError("position/yaw not finite")
-            out.append(AccessPoint(ap_id, str(entry.get("rx_id", ap_id)), str(entry.get("mac", "")).lower(),
-                                   (xy[0], xy[1]), yaw, linear))
-        except (KeyError, TypeError, ValueError, WirosError) as exc:
-            raise InputFileError(path, f"aps[{i}]: {exc}") from None
-    return out
+    """Read the APS YAML (:mod:`wiros.aps`); every AP needs a position and yaw_deg. An AP without an array is
+    treated as a linear array (mirror-ambiguous), the conservative choice."""
+    return [AccessPoint(e.id, e.rx_id, e.mac, e.xy_m, e.yaw_rad, True if e.array is None else e.array.is_linear)
+            for e in read_aps_yaml(path, require_pose=True)]
 
 
 def write_aps(path: str | Path, aps: list[AccessPoint], array: str = "rtac86u_ula") -> None:

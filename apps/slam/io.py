@@ -18,9 +18,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from wiros.arrays import load_array
-from wiros.errors import InputFileError, WirosError
-from wiros.io import read_yaml
+from wiros.aps import read_aps_yaml as read_aps
+from wiros.errors import InputFileError
 from wiros.poses import read_pose_csv
 
 from .backend import ApSpec
@@ -40,41 +39,14 @@ def write_traj_csv(path: str | Path, t: np.ndarray, poses: np.ndarray) -> None:
             w.writerow([f"{ti:.6f}", f"{p[0]:.6f}", f"{p[1]:.6f}", f"{p[2]:.6f}"])
 
 
-def _array_is_linear(spec: object, path: Path) -> bool:
-    if spec is None:
-        return False
-    try:
-        return load_array(str(spec)).is_y_axis_linear
-    except WirosError as exc:
-        raise InputFileError(path, f"array {spec!r}: {exc}") from None
-
-
 def read_aps_yaml(path: str | Path) -> list[ApSpec]:
-    """APs from an APS YAML (``aps: [{id, rx_id, mac, position?, yaw_deg?, array?}]``)."""
-    path = Path(path)
-    doc = read_yaml(path)
-    if not isinstance(doc, dict) or not isinstance(doc.get("aps"), list):
-        raise InputFileError(path, "expected a mapping with a list under 'aps'")
+    """APs from an APS YAML (:mod:`wiros.aps`); each needs a MAC, position and yaw are optional priors."""
     out = []
-    for i, e in enumerate(doc["aps"]):
-        if not isinstance(e, dict) or "mac" not in e:
+    for i, e in enumerate(read_aps(path)):
+        if not e.mac:
             raise InputFileError(path, f"aps[{i}]: needs at least 'mac'")
-        ap_id = str(e.get("id", e.get("rx_id", f"ap{i}")))
-        pos = e.get("position")
-        xy = None
-        if pos is not None:
-            try:
-                xy = np.asarray([float(pos[0]), float(pos[1])])
-            except (TypeError, ValueError, IndexError):
-                raise InputFileError(path, f"aps[{i}]: position must be [x, y]") from None
-        yaw = e.get("yaw_deg")
-        try:
-            yaw = None if yaw is None else float(yaw)
-        except (TypeError, ValueError):
-            raise InputFileError(path, f"aps[{i}]: yaw_deg must be a number, got {yaw!r}") from None
-        out.append(ApSpec(id=ap_id, rx_id=str(e.get("rx_id", ap_id)), mac=str(e["mac"]).lower(), xy_m=xy,
-                          yaw_rad=None if yaw is None else math.radians(yaw),
-                          array_linear=_array_is_linear(e.get("array"), path)))
+        out.append(ApSpec(id=e.id, rx_id=e.rx_id, mac=e.mac, xy_m=None if e.xy_m is None else np.asarray(e.xy_m),
+                          yaw_rad=e.yaw_rad, array_linear=e.array is not None and e.array.is_y_axis_linear))
     return out
 
 

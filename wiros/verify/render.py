@@ -7,9 +7,10 @@ import html
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from wiros.aps import read_aps_yaml
 from wiros.arrays import ArrayGeometry
+from wiros.errors import InputFileError
 
 
 def _plt():
@@ -37,13 +38,11 @@ def _cdf(ax, err: np.ndarray, label: str, **kw) -> None:
 
 
 def load_aps(path: Path, report) -> list[dict] | None:
-    """AP positions from an ``aps.yaml`` (``aps: [{mac, position: [x, y]}]``), or None with a warning."""
+    """AP positions from an ``aps.yaml`` (:mod:`wiros.aps`), or None with a warning."""
     try:
-        doc = yaml.safe_load(Path(path).read_text())
-        return [{"mac": str(a["mac"]).lower(), "id": str(a.get("id", "")), "xy": [float(v) for v in a["position"]]}
-                for a in doc["aps"]]
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-        report.warn(f"{path}: AP positions ignored ({type(exc).__name__}: {exc})")
+        return [{"mac": a.mac, "id": a.id, "xy": list(a.xy_m)} for a in read_aps_yaml(path) if a.xy_m is not None]
+    except InputFileError as exc:
+        report.warn(f"AP positions ignored ({exc})")
         return None
 
 
