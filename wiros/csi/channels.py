@@ -58,6 +58,7 @@ def nfft_for_bw(bw_mhz: int) -> int:
     return int(round(bw_mhz * 3.2))
 
 
+@lru_cache(maxsize=1024)
 def decode_chanspec(raw: int) -> Chanspec:
     """Decode a d11ac chanspec; raises :class:`BadChanspec` for unsupported bandwidths, bands or channels."""
     raw = int(raw)

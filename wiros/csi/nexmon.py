@@ -50,8 +50,9 @@ _AUTOSCALE_NBITS = 10
 _WIROS_EXP_OFFSET = 23
 
 
+@lru_cache(maxsize=4096)
 def mac_to_str(mac: bytes) -> str:
-    return ":".join(f"{b:02x}" for b in mac)
+    return mac.hex(":")
 
 
 def mac_to_bytes(mac: str) -> bytes:
@@ -215,6 +216,11 @@ def _unpack_float_lut(words: np.ndarray, nman: int, nexp: int) -> np.ndarray:
     out = np.empty(w.size, dtype=np.complex128)
     out_pairs = out.view(np.float64).reshape(-1, 2)
     code_mask, exp_mask = (1 << nman) - 1, (1 << nexp) - 1
+    if w.size <= 1024:  # one datagram (the streaming path): plain expressions beat the blocked loop
+        exponent = (w & exp_mask) << nman
+        out.real = table[((w >> (nexp + nman)) & code_mask) | exponent]
+        out.imag = table[((w >> nexp) & code_mask) | exponent]
+        return out.reshape(np.shape(words))
     n_chunk = min(_CHUNK_WORDS, w.size)
     exponent, index, value = np.empty(n_chunk, np.int32), np.empty(n_chunk, np.int32), np.empty(n_chunk)
     for start in range(0, w.size, _CHUNK_WORDS):
