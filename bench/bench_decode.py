@@ -94,7 +94,7 @@ def main() -> int:
     p99_us = float(np.percentile(lat, 99) * 1e6)
 
     ratio = rows[0][1] / rows[1][1] if len(rows) > 1 and rows[1][1] == rows[1][1] else float("nan")
-    lines = [f"### Decoder throughput ({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
+    lines = [f"## Decoder throughput, bench/bench_decode.py ({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
              f"Python {platform.python_version()}, numpy {np.__version__})", "",
              f"Command: `.venv/bin/python bench/bench_decode.py --repeat {args.repeat}` "
              f"({n} bcm4366c0 80 MHz datagrams, best of {args.runs})", "",
