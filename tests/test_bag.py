@@ -69,7 +69,7 @@ def test_fortran_layout_against_hand_built_index() -> None:
             for tx in range(4):
                 csi[sub, rx, tx] = complex(sub + 1000 * rx + 100000 * tx, -(sub + 7 * rx + 11 * tx))
     frame = Frame(csi=csi, valid=np.ones((4, 4), bool), txmac="aa:bb:cc:dd:ee:ff", seq=16, chan=6, bw_mhz=20,
-                  rssi_dbm=-50, t=1.5, rx_id="10.0.0.1")
+                  rssi_dbm=-50, t=1.5, rx_id="127.0.1.1")
     fields = frame_to_wifi_fields(frame)
     expect_re = np.empty(n_sub * 16)
     expect_im = np.empty(n_sub * 16)
@@ -83,9 +83,9 @@ def test_fortran_layout_against_hand_built_index() -> None:
     assert np.array_equal(fields["csi_imag"], expect_im)
     assert (fields["n_sub"], fields["n_rows"], fields["n_cols"], fields["chan"], fields["bw"]) == (64, 4, 4, 6, 20)
     assert bytes(fields["txmac"]) == bytes.fromhex("aabbccddeeff")
-    assert fields["header"] == {"stamp": {"sec": 1, "nanosec": 500_000_000}, "frame_id": "10.0.0.1"}
+    assert fields["header"] == {"stamp": {"sec": 1, "nanosec": 500_000_000}, "frame_id": "127.0.1.1"}
     assert (fields["ap_id"], fields["mcs"], fields["msg_id"], fields["seq_num"], fields["rx_id"]) == \
-        (0, 0, 0, 16, "10.0.0.1")
+        (0, 0, 0, 16, "127.0.1.1")
 
 
 def test_layout_in_recorded_bytes(tmp_path: Path) -> None:

@@ -11,9 +11,9 @@ from wiros.errors import InputFileError
 
 
 def _bearings():
-    return [Bearing(1.5, "192.168.1.1", "aa:bb:cc:dd:ee:ff", 42, 80, -48.0, 0.3, None, math.radians(2.0),
+    return [Bearing(1.5, "127.0.1.1", "aa:bb:cc:dd:ee:ff", 42, 80, -48.0, 0.3, None, math.radians(2.0),
                     algorithm="music", calibrated=True, seq=17),
-            Bearing(2.25, "192.168.1.1", "aa:bb:cc:dd:ee:01", 155, 80, -60.0, -1.2, 0.4, math.radians(3.0),
+            Bearing(2.25, "127.0.1.1", "aa:bb:cc:dd:ee:01", 155, 80, -60.0, -1.2, 0.4, math.radians(3.0),
                     math.radians(4.0), "fft", False, 18)]
 
 

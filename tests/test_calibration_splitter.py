@@ -52,8 +52,8 @@ def _relative_error_deg(cal) -> np.ndarray:
 
 @pytest.mark.parametrize("model", ["per_subcarrier", "linear"])
 def test_splitter_recovers_phase_and_delay(model):
-    cal, report = calibrate_splitter(_packets(60, seed=1), ARRAY, rx_id="10.0.0.1", model=model)
-    assert cal.key == ("10.0.0.1", CHAN, 80) and cal.method.startswith("splitter/")
+    cal, report = calibrate_splitter(_packets(60, seed=1), ARRAY, rx_id="127.0.1.1", model=model)
+    assert cal.key == ("127.0.1.1", CHAN, 80) and cal.method.startswith("splitter/")
     err = _relative_error_deg(cal)
     assert np.median(err) < 0.5 and np.max(err) < (3.0 if model == "per_subcarrier" else 1.0)
     assert np.allclose(np.abs(cal.correction), 1.0)

@@ -19,7 +19,7 @@ def _truth(t: np.ndarray, kidnap_s: float) -> np.ndarray:
 
 def test_kidnap_fixes_start_a_new_segment_at_the_fixed_pose():
     rng = np.random.default_rng(4)
-    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
     dt, kidnap = 0.1, 10.0
     t = np.arange(0.0, 20.0, dt)
     truth = _truth(t, kidnap)
@@ -48,7 +48,7 @@ def test_kidnap_fixes_start_a_new_segment_at_the_fixed_pose():
 
 def test_agreeing_or_inconsistent_fixes_do_not_reanchor():
     rng = np.random.default_rng(5)
-    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
     for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
         be.add_odometry(float(ti), float(ti), 0.0, 0.0)
         if i % 2 == 0:
@@ -76,22 +76,22 @@ def _drive_with_kidnap_fixes(be: SlamBackend, fix_cov: np.ndarray, status: str |
 
 def test_fixes_that_are_not_tracking_or_too_uncertain_do_not_reanchor():
     # the same consistent 40 m jump that re-anchors with a confident, tracking source ...
-    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
     assert len(_drive_with_kidnap_fixes(be, np.eye(2) * 0.25, "tracking")) == 1
     # ... is ignored while the localizer is lost / waiting
     for status in ("lost", "waiting"):
-        be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+        be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
         assert _drive_with_kidnap_fixes(be, np.eye(2) * 0.25, status) == []
         assert be.stats["reanchors"] == 0 and be.stats["fixes_untrusted"] > 0 and len(be.segments()) == 1
     # ... and when the fix's own sigma (15 m on one axis) makes the jump < 3 sigma
-    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
     assert _drive_with_kidnap_fixes(be, np.diag([0.25, 225.0]), "tracking") == []
     assert be.stats["reanchors"] == 0 and be.stats["fixes_untrusted"] > 0
 
 
 def test_fixes_next_to_an_ap_do_not_reanchor():
     # an AP (known position) right where the post-kidnap fixes land: AoA fixes there are ill-conditioned
-    ap_near = ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01", xy_m=np.array([40.5, 25.0]))
+    ap_near = ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01", xy_m=np.array([40.5, 25.0]))
     be = SlamBackend([ap_near], "robot", None, SlamConfig())
     kidnap = 10.0
     anchored = []
@@ -111,7 +111,7 @@ def test_fixes_next_to_an_ap_do_not_reanchor():
 
 def test_bearings_are_held_off_while_a_jump_is_pending():
     from types import SimpleNamespace
-    be = SlamBackend([ApSpec("ap1", "10.0.0.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
     kidnap, first_far = 10.0, None
     for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
         be.add_bearing(SimpleNamespace(t=float(ti), rx_id="robot", txmac="02:00:00:00:01:01", rssi_dbm=-50.0,
