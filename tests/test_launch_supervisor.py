@@ -138,6 +138,11 @@ def test_no_orphans_even_for_grandchildren_in_their_own_session(tmp_path):
     child = sup.children[0]
     gpid = int(child.tail_text().split("spawned")[1].split()[0])
     assert alive(gpid) and not udp_free(port)
+    for _ in range(40):  # the /proc walk may run before the new process is listed: poll like run() does
+        if gpid in {p for p, _ in child.known}:
+            break
+        sup.poll()
+        time.sleep(0.05)
     assert gpid in {p for p, _ in child.known}
     sup.stop()
     assert not alive(child.pid) and not alive(gpid), "grandchild survived"
