@@ -34,9 +34,14 @@ robot_csi_params: {channel: 36, scan_period_s: 8.0, scan_settle_s: 1, auto_switc
 # SLAM (wiros/config/slam_node.yaml; dotted section.key): the bearing nodes' sigmas include the 20 MHz multipath
 # floor (6.2 deg, wiros.bearing.pipeline.MULTIPATH_FLOOR_DEG, fitted on other scenes with 20-45 m links); this
 # scene's links are 3.5-12 m and its live errors ~2.2 deg median (robust sigma ~3.3 deg, correlated over seconds):
-# scale 0.65 -> ~4 deg. APs enter the map only with robot-side bearings. The kidnap jumps ~8 m: re-anchor on 4 m
+# scale 0.65 -> ~4 deg. Odometry noise matched to the demo's wheel odometry (wiros.sim.motion.OdometryNoise,
+# measured on a recording: ~3 mm per 0.7 m, heading error mostly the constant bias SLAM estimates); the default
+# 0.05 m/m is ~10x too loose and let every noisy bearing drag the pose (SLAM lost to odometry). APs also enter the
+# map from AP-side bearings alone (the robot only follows 3 of the 6 APs; parallax/sigma checks guard the init).
+# The kidnap jumps ~8 m: re-anchor on 4 m
 # held for 2 s, only on trustworthy fixes (localizer tracking, jump > 3 sigma, not near an AP; SlamBackend.offer_fix)
-slam_params: {slam.bearing_sigma_scale: 0.65, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 4.0,
+slam_params: {slam.bearing_sigma_scale: 0.65, slam.init_min_robot_side: 0, slam.odom_sigma_xy_per_m: 0.01,
+              slam.odom_sigma_yaw_per_m: 0.002, slam.reanchor_jump_m: 4.0,
               slam.reanchor_hold_s: 2.0, slam.reanchor_max_spread_m: 2.0}
 localizer_params: {}         # e.g. localizer.sigma_floor_deg: 4.0 (wiros/config/localizer.yaml)
 iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_mapper.yaml)
