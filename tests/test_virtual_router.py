@@ -234,7 +234,7 @@ def test_emitter_refuses_a_non_loopback_destination(scene, registry):
 
 
 def test_cli_refuses_non_loopback_with_a_clear_error(scene, capsys):
-    rc = router_main(["--id", "r1", "--scene", str(scene), "--udp-dest", "192.168.0.5:5500", "--no-ssh"])
+    rc = router_main(["--id", "r1", "--scene", str(scene), "--udp-dest", "192.168.0.5:5500", "--no-ssh"])  # refused: not loopback
     assert rc == 2 and "not a loopback address" in capsys.readouterr().err
 
 

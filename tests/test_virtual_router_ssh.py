@@ -187,8 +187,8 @@ def test_process_refuses_a_non_loopback_destination(tmp_path):
     from sshd_fixture import write_test_scene
     scene = write_test_scene(tmp_path / "s.yaml")
     res = subprocess.run([sys.executable, "-m", "wiros.sim.router", "--id", "r1", "--scene", str(scene),
-                          "--udp-dest", "10.10.10.10:5500", "--no-ssh"], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 2 and "10.10.10.10 is not a loopback address" in res.stderr
+                          "--udp-dest", "10.10.10.10:5500", "--no-ssh"], capture_output=True, text=True, timeout=60)  # refused
+    assert res.returncode == 2 and "10.10.10.10 is not a loopback address" in res.stderr  # message of the refusal
     res = subprocess.run([sys.executable, "-m", "wiros.sim.router", "--id", "r1", "--scene", str(scene),
                           "--address", "0.0.0.0", "--no-ssh"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "not a loopback address" in res.stderr

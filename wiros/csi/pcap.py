@@ -218,7 +218,7 @@ def read_udp(path: str | Path, port: int | None = NEXMON_UDP_PORT) -> UdpRecords
 
 
 def write_pcap(path: str | Path, records: list[tuple[float, bytes]], *, src_ip: str = "10.10.10.10",
-               dst_ip: str = "255.255.255.255", port: int = NEXMON_UDP_PORT) -> None:
+               dst_ip: str = "255.255.255.255", port: int = NEXMON_UDP_PORT) -> None:  # header fields of a file, as the firmware frames them
     """Write UDP payloads as an Ethernet pcap, framed as the nexmon firmware sends them."""
     src = bytes(int(x) for x in src_ip.split("."))
     dst = bytes(int(x) for x in dst_ip.split("."))
