@@ -7,6 +7,7 @@ sent as rf_msgs/BearingEstimate (track mode) or upstream rf_msgs/Bearing (snapsh
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -86,6 +87,7 @@ def test_localizer_node_publishes_pose_and_status(tmp_path, mode, ros_processes)
                 pub = node.create_publisher(rf_msgs.BearingEstimate, "/t_be", 1000)
             assert spin_until(node, lambda: pub.get_subscription_count() > 0, 30.0), "localizer did not subscribe"
             mac = bytes(int(x, 16) for x in robot_mac.split(":"))
+            wall0 = time.monotonic()
             for i, (t, a, aoa, s) in enumerate(zip(b.t, b.ap_index, b.aoa_rad, b.sigma_rad)):
                 if t > 20.0:
                     break
@@ -98,8 +100,9 @@ def test_localizer_node_publishes_pose_and_status(tmp_path, mode, ros_processes)
                     m.rx_id, m.aoa_rad, m.sigma_aoa_rad = aps[a].rx_id, float(aoa), float(s)
                     m.aod_rad = m.sigma_aod_rad = math.nan
                 pub.publish(m)
-                if i % 20 == 0:
-                    node.executor.spin_once(timeout_sec=0.01)
+                # at 5x real time: a burst as fast as Python can publish overflows the node's queue on a busy machine
+                while time.monotonic() - wall0 < (t - b.t[0]) / 5.0:
+                    node.executor.spin_once(timeout_sec=0.005)
             assert spin_until(node, lambda: len(poses) > 40 and "tracking" in status, 30.0), \
                 f"{len(poses)} poses, status {status[-3:]}"
             spin_until(node, lambda: False, 0.5)
