@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import math
+import time
 
 import numpy as np
 import pytest
@@ -38,6 +39,7 @@ def test_iot_mapper_node_publishes_markers(tmp_path, ros_processes):  # noqa: F8
         assert spin_until(node, lambda: pub_p.get_subscription_count() > 0 and pub_b.get_subscription_count() > 0,
                           30.0), "iot_mapper did not subscribe"
         bi = 0
+        wall0 = time.monotonic()
         for i, (t, x, y, yaw) in enumerate(poses):
             p = PoseWithCovarianceStamped()
             p.header.stamp.sec, p.header.stamp.nanosec = int(t), int((t - int(t)) * 1e9)
@@ -54,7 +56,8 @@ def test_iot_mapper_node_publishes_markers(tmp_path, ros_processes):  # noqa: F8
                 m.aod_rad = m.sigma_aod_rad = math.nan
                 pub_b.publish(m)
                 bi += 1
-            if i % 5 == 0:
+            node.executor.spin_once(timeout_sec=0.0)
+            while time.monotonic() - wall0 < (t - poses[0][0]) / 20.0:  # 20x real time, not an overflowing burst
                 node.executor.spin_once(timeout_sec=0.005)
         n_dev = len(devices)
         full = lambda: got and sum(m.ns == "devices" for m in got[-1].markers) >= n_dev  # noqa: E731
