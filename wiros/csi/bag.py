@@ -33,6 +33,9 @@ _PLUGINS = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 _ROS1_MAGIC = b"#ROSBAG V2.0\n"
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 _SQLITE_MAGIC = b"SQLite format 3\x00"
+# (suffix, magic, reader, description) of single-file recordings
+_FILE_KINDS = ((".bag", _ROS1_MAGIC, "ros1", "a ROS 1 bag"), (".mcap", _MCAP_MAGIC, "ros2", "an mcap file"),
+               (".db3", _SQLITE_MAGIC, "ros2", "a sqlite3 rosbag2 file"))
 _WIFI_TYPES = {WIFI_TYPE, "rf_msgs/Wifi"}
 
 
@@ -126,24 +129,13 @@ def _bag_kind(path: Path) -> tuple[str, Path]:
             head = f.read(16)
     except OSError as exc:
         raise CaptureError(path, f"cannot open: {exc.strerror or exc}") from exc
-    if path.suffix == ".bag" or head.startswith(_ROS1_MAGIC):
-        if not head.startswith(_ROS1_MAGIC):
-            raise CaptureError(path, "not a ROS 1 bag (bad magic)")
-        if path.suffix != ".bag":
-            raise CaptureError(path, "ROS 1 bag without the .bag suffix; rename it to *.bag")
-        return "ros1", path
-    if path.suffix == ".mcap" or head.startswith(_MCAP_MAGIC):
-        if not head.startswith(_MCAP_MAGIC):
-            raise CaptureError(path, "not an mcap file (bad magic)")
-        if path.suffix != ".mcap":
-            raise CaptureError(path, "mcap file without the .mcap suffix; rename it to *.mcap")
-        return "ros2", path
-    if path.suffix == ".db3" or head.startswith(_SQLITE_MAGIC):
-        if not head.startswith(_SQLITE_MAGIC):
-            raise CaptureError(path, "not a sqlite3 rosbag2 file (bad magic)")
-        if path.suffix != ".db3":
-            raise CaptureError(path, "sqlite3 bag without the .db3 suffix; rename it to *.db3")
-        return "ros2", path
+    for suffix, magic, kind, what in _FILE_KINDS:
+        if path.suffix == suffix or head.startswith(magic):
+            if not head.startswith(magic):
+                raise CaptureError(path, f"not {what} (bad magic)")
+            if path.suffix != suffix:
+                raise CaptureError(path, f"{what} without the {suffix} suffix; rename it to *{suffix}")
+            return kind, path
     raise CaptureError(path, "not a recording (expected a rosbag2 directory, .mcap, .db3 or ROS 1 .bag)")
 
 

@@ -33,6 +33,7 @@ import yaml
 
 from wiros.launch.config import LaunchConfig, ProcessSpec, Readiness
 from wiros.launch.errors import LaunchError, ProcessFailed, ReadinessTimeout
+from wiros.procs import descendants, process_table
 
 TAIL_LINES = 200
 POLL_S = 0.05
@@ -41,36 +42,6 @@ KILL_WAIT_S = 2.0
 
 # ------------------------------------------------------------------------------------------------------------------
 # /proc helpers
-
-def _proc_table() -> dict[int, tuple[int, int]]:
-    """pid -> (ppid, start time in clock ticks) of every process."""
-    out = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as fh:
-                stat = fh.read()
-        except OSError:
-            continue
-        rest = stat[stat.rindex(")") + 2:].split()
-        out[int(entry)] = (int(rest[1]), int(rest[19]))
-    return out
-
-
-def descendants(pid: int, table: dict[int, tuple[int, int]] | None = None) -> set[tuple[int, int]]:
-    """(pid, start time) of every process below ``pid``."""
-    table = _proc_table() if table is None else table
-    children: dict[int, list[int]] = {}
-    for p, (ppid, _) in table.items():
-        children.setdefault(ppid, []).append(p)
-    out, todo = set(), [pid]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            out.add((c, table[c][1]))
-            todo.append(c)
-    return out
-
 
 def alive(pid: int, start_time: int | None = None) -> bool:
     """Whether ``pid`` runs (and is the same process: same start time) and is not a zombie."""
@@ -352,7 +323,7 @@ class Supervisor:
 
     def poll(self) -> str | None:
         """Check the children once: respawn or fail; returns a failure message when a required one died."""
-        table = _proc_table()
+        table = process_table()
         for child in self.children:
             if child.proc is None:
                 continue

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wiros.errors import WirosError
+from wiros.procs import descendant_pids as descendants
 
 SSHD = "/usr/sbin/sshd"
 PRIVSEP_DIR = "/run/sshd"
@@ -79,27 +80,6 @@ def known_hosts_line(address: str, port: int, host_key_pub: Path) -> str:
     kind, blob = host_key_pub.read_text().split()[:2]
     name = address if port == 22 else f"[{address}]:{port}"
     return f"{name} {kind} {blob}\n"
-
-
-def descendants(pid: int) -> list[int]:
-    """Process ids below ``pid`` (children first-level and deeper), from /proc."""
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as fh:
-                stat = fh.read()
-        except OSError:
-            continue
-        ppid = int(stat[stat.rindex(")") + 2:].split()[1])
-        children.setdefault(ppid, []).append(int(entry))
-    out, todo = [], [pid]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
 
 
 def sshd_available() -> str | None:
