@@ -6,23 +6,34 @@ decode it.
 
 Paths: a ``.mcap`` or ``.db3`` path is a single storage file; any other path is a rosbag2 directory
 (``metadata.yaml`` plus one storage file). ``.bag`` files are ROS 1 bags.
+
+Recordings survive ``kill -9`` of the writer up to the last flush (:func:`write_frames` ``flush_interval_s``). Such a
+cut-off recording is refused by :func:`read_frames` with a :class:`CaptureError` that says to run
+``wiros bag reindex`` (:func:`wiros.csi.bag_repair.reindex`).
 """
 
 from __future__ import annotations
 
+import math
+import os
 import shutil
+import sqlite3
 import tempfile
-from collections.abc import Iterable, Iterator
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from wiros.csi.errors import CaptureError, ParameterError
+from wiros.csi.errors import CaptureError, CsiError, ParameterError
 from wiros.csi.frames import Frame
 from wiros.csi.wifi_msg import WIFI_TYPE, WifiMessageError, frame_from_wifi_fields, frame_to_wifi_fields, \
     rf_msgs_definitions
@@ -37,6 +48,12 @@ _SQLITE_MAGIC = b"SQLite format 3\x00"
 _FILE_KINDS = ((".bag", _ROS1_MAGIC, "ros1", "a ROS 1 bag"), (".mcap", _MCAP_MAGIC, "ros2", "an mcap file"),
                (".db3", _SQLITE_MAGIC, "ros2", "a sqlite3 rosbag2 file"))
 _WIFI_TYPES = {WIFI_TYPE, "rf_msgs/Wifi"}
+_STORAGE_SUFFIXES = (".mcap", ".db3")
+_SQLITE_SIDE_FILES = ("-journal", "-wal")  # non-empty after a writer died mid-transaction
+
+
+class RecorderInternalsError(CsiError):
+    """The installed rosbags lacks the writer internals the periodic flush relies on (pinned rosbags 0.11.9)."""
 
 
 def _register_rf_msgs(store: Typestore) -> Typestore:
@@ -77,15 +94,76 @@ def _storage_for(path: Path, storage: str | None) -> tuple[str, bool]:
     return (storage or implied or "mcap"), implied is not None
 
 
+def _storage_files(directory: Path) -> list[Path]:
+    """The storage files (``*.mcap``, ``*.db3``) of a rosbag2 directory, sorted."""
+    return sorted(p for p in directory.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
+
+
+class _StorageInternals:
+    """The one place that reaches into rosbags writer internals; rosbags has no public flush.
+
+    Written against rosbags 0.11.9 (pinned in requirements.txt): ``Writer.storage``; ``McapWriter.path/bio/chunk/
+    close_chunk``; ``Sqlite3Writer.path/conn/cursor``. They are checked on construction, before the first message, so
+    a rosbags that moved them fails loudly with :class:`RecorderInternalsError` instead of silently never flushing.
+    """
+
+    def __init__(self, writer: Writer) -> None:
+        storage = getattr(writer, "storage", None)
+        if isinstance(storage, McapWriter):
+            needed = ("path", "bio", "chunk", "close_chunk")
+            ok = hasattr(getattr(storage, "chunk", None), "msgs") and hasattr(getattr(storage, "bio", None), "fileno")
+        elif isinstance(storage, Sqlite3Writer):
+            needed = ("path", "conn", "cursor")
+            ok = isinstance(getattr(storage, "conn", None), sqlite3.Connection)
+        else:
+            raise RecorderInternalsError(f"rosbags Writer.storage is {type(storage).__name__}, not a known storage "
+                                         "writer (expected rosbags 0.11.9)")
+        if not ok or not all(hasattr(storage, name) for name in needed):
+            raise RecorderInternalsError(f"rosbags {type(storage).__name__} lacks {'/'.join(needed)} "
+                                         "(expected rosbags 0.11.9)")
+        self.storage: McapWriter | Sqlite3Writer = storage
+
+    def flush(self) -> None:
+        """Make everything written so far durable: mcap closes the pending chunk and fsyncs; sqlite3 commits."""
+        storage = self.storage
+        if isinstance(storage, McapWriter):
+            if storage.chunk.msgs:  # an empty chunk would only add records
+                storage.close_chunk()
+            storage.bio.flush()
+            os.fsync(storage.bio.fileno())
+        else:
+            storage.conn.commit()
+
+    def move_to(self, target: Path) -> None:
+        """Move the just-created storage file (header/schema only) to ``target`` and keep writing it there."""
+        storage = self.storage
+        if isinstance(storage, McapWriter):
+            os.replace(storage.path, target)  # the open file descriptor follows the rename
+        else:
+            # SQLite names its journal after the path it opened, so reconnect at the new one (the schema is committed)
+            storage.conn.close()
+            os.replace(storage.path, target)
+            storage.conn = sqlite3.connect(target)
+            storage.cursor = storage.conn.cursor()
+        storage.path = target
+
+
 def write_frames(path: str | Path, frames: Iterable[Frame], topic: str = "/csi", storage: Storage | None = None,
-                 overwrite: bool = False) -> int:
+                 overwrite: bool = False, flush_interval_s: float = 1.0) -> int:
     """Record frames as ``rf_msgs/msg/Wifi`` on ``topic``; returns the number of messages written.
 
     ``path`` ending in ``.mcap``/``.db3`` gives a single storage file (``storage`` defaults from the suffix), any
     other path a rosbag2 directory (``storage`` defaults to mcap). Each message's log time is the frame's time.
     An existing output raises :class:`CaptureError` unless ``overwrite``.
+
+    Durability: every ``flush_interval_s`` of wall time (checked after each message) everything written so far is
+    made durable, so a writer killed mid-recording loses at most the messages of the last interval; the cut-off
+    recording reads back after :func:`wiros.csi.bag_repair.reindex`. If ``frames`` raises, the written part is
+    flushed, the recording is left unfinished like a killed one, and the exception propagates.
     """
     path = Path(path)
+    if not isinstance(flush_interval_s, (int, float)) or not math.isfinite(flush_interval_s) or flush_interval_s <= 0:
+        raise ParameterError(f"flush_interval_s must be a finite number > 0, got {flush_interval_s!r}")
     storage_name, single = _storage_for(path, storage)
     if path.exists() or path.is_symlink():
         if not overwrite:
@@ -93,37 +171,81 @@ def write_frames(path: str | Path, frames: Iterable[Frame], topic: str = "/csi",
         shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
     store = wifi_typestore()
     path.parent.mkdir(parents=True, exist_ok=True)
-    # rosbags always writes a directory; for a single file, write beside the target and move the storage file.
+    # rosbags always writes a directory; for a single file its storage file is moved to the target path.
     work = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent)) / "bag" if single else path
     count = 0
     try:
         with Writer(work, version=9, storage_plugin=_PLUGINS[storage_name]) as writer:
+            internals = _StorageInternals(writer)
+            if single:  # grow the file at its final path, so a kill leaves the written part where one looks
+                internals.move_to(path)
             conn = writer.add_connection(topic, WIFI_TYPE, typestore=store)
-            for frame in frames:
-                msg = wifi_message(frame_to_wifi_fields(frame), store)
-                writer.write(conn, int(round(frame.t * 1e9)), store.serialize_cdr(msg, WIFI_TYPE))
-                count += 1
-        if single:
-            data = [p for p in work.iterdir() if p.name != "metadata.yaml"]
-            if len(data) != 1:
-                raise CaptureError(path, f"expected one storage file from the writer, got {len(data)}")
-            data[0].replace(path)
+            next_flush_s = time.monotonic() + flush_interval_s
+            try:
+                for frame in frames:
+                    msg = wifi_message(frame_to_wifi_fields(frame), store)
+                    writer.write(conn, int(round(frame.t * 1e9)), store.serialize_cdr(msg, WIFI_TYPE))
+                    count += 1
+                    if time.monotonic() >= next_flush_s:
+                        internals.flush()
+                        next_flush_s = time.monotonic() + flush_interval_s
+            except BaseException:
+                try:
+                    internals.flush()
+                except Exception:  # the original error matters more than a failed last flush
+                    pass
+                raise
     finally:
         if single:
             shutil.rmtree(work.parent, ignore_errors=True)
     return count
 
 
+def interruption(storage_file: Path) -> str | None:
+    """Why ``storage_file`` (``.mcap``/``.db3``) looks like a recording whose writer died, or None.
+
+    mcap: no end magic (the footer is written at close). sqlite3: a non-empty ``-journal``/``-wal`` beside it (an
+    uncommitted transaction; rosbags reads the file as immutable and would ignore it).
+    """
+    if storage_file.suffix == ".mcap":
+        try:
+            with storage_file.open("rb") as f:
+                size = f.seek(0, os.SEEK_END)
+                f.seek(max(0, size - len(_MCAP_MAGIC)))
+                tail = f.read()
+        except OSError as exc:
+            raise CaptureError(storage_file, f"cannot open: {exc.strerror or exc}") from exc
+        if size < 2 * len(_MCAP_MAGIC) or tail != _MCAP_MAGIC:
+            return "no mcap footer"
+    elif storage_file.suffix == ".db3":
+        for side in _SQLITE_SIDE_FILES:
+            extra = storage_file.with_name(storage_file.name + side)
+            if extra.is_file() and extra.stat().st_size > 0:
+                return f"uncommitted sqlite3 transaction ({extra.name} left beside it)"
+    return None
+
+
+def _interrupted_error(path: Path, why: str) -> CaptureError:
+    return CaptureError(path, f"{why}: the recording was interrupted (writer killed?); "
+                              f"run `wiros bag reindex {path}` to recover the written part")
+
+
 def _bag_kind(path: Path) -> tuple[str, Path]:
-    """('ros1' | 'ros2', path to open) after checking the file exists and looks like a bag."""
+    """('ros1' | 'ros2', path to open) after checking the file exists, looks like a bag and was closed properly."""
     if path.is_dir():
+        storage_files = _storage_files(path)
         if not (path / "metadata.yaml").is_file():
+            if storage_files:
+                raise _interrupted_error(path, f"no metadata.yaml beside {storage_files[0].name}")
             raise CaptureError(path, "directory is not a rosbag2 recording (no metadata.yaml)")
+        for storage_file in storage_files:
+            if (why := interruption(storage_file)) is not None:
+                raise _interrupted_error(path, f"{storage_file.name}: {why}")
         return "ros2", path
     if not path.is_file():
         raise CaptureError(path, "no such file or directory")
     if path.name == "metadata.yaml":
-        return "ros2", path.parent
+        return _bag_kind(path.parent)
     try:
         with path.open("rb") as f:
             head = f.read(16)
@@ -135,6 +257,8 @@ def _bag_kind(path: Path) -> tuple[str, Path]:
                 raise CaptureError(path, f"not {what} (bad magic)")
             if path.suffix != suffix:
                 raise CaptureError(path, f"{what} without the {suffix} suffix; rename it to *{suffix}")
+            if (why := interruption(path)) is not None:
+                raise _interrupted_error(path, why)
             return kind, path
     raise CaptureError(path, "not a recording (expected a rosbag2 directory, .mcap, .db3 or ROS 1 .bag)")
 
