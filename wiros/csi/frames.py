@@ -71,6 +71,17 @@ class Frame:
         return self.valid.any(axis=0)
 
 
+def _fftshift_into(out: np.ndarray, x: np.ndarray) -> None:
+    """``out[:] = np.fft.fftshift(x)`` without the temporaries: 16 calls per frame made np.roll a hot spot."""
+    n = x.shape[0]
+    if n % 2:
+        out[:] = np.fft.fftshift(x)
+        return
+    h = n // 2
+    out[:h] = x[h:]
+    out[h:] = x[:h]
+
+
 @dataclass
 class _Pending:
     frame: Frame
@@ -130,7 +141,7 @@ class FrameAssembler:
             while len(self._pending) > self.max_pending:
                 out.append(self._close(next(iter(self._pending))))
         frame = pending.frame
-        frame.csi[:, d.core, d.nss] = np.fft.fftshift(d.csi)
+        _fftshift_into(frame.csi[:, d.core, d.nss], d.csi)
         frame.valid[d.core, d.nss] = True
         frame.n_datagrams += 1
         pending.chains.add(chain)
