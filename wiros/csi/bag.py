@@ -162,7 +162,8 @@ def write_frames(path: str | Path, frames: Iterable[Frame], topic: str = "/csi",
     flushed, the recording is left unfinished like a killed one, and the exception propagates.
     """
     path = Path(path)
-    if not isinstance(flush_interval_s, (int, float)) or not math.isfinite(flush_interval_s) or flush_interval_s <= 0:
+    if (isinstance(flush_interval_s, bool) or not isinstance(flush_interval_s, (int, float))
+            or not math.isfinite(flush_interval_s) or flush_interval_s <= 0):
         raise ParameterError(f"flush_interval_s must be a finite number > 0, got {flush_interval_s!r}")
     storage_name, single = _storage_for(path, storage)
     if path.exists() or path.is_symlink():
@@ -177,8 +178,9 @@ def write_frames(path: str | Path, frames: Iterable[Frame], topic: str = "/csi",
     try:
         with Writer(work, version=9, storage_plugin=_PLUGINS[storage_name]) as writer:
             internals = _StorageInternals(writer)
-            if single:  # grow the file at its final path, so a kill leaves the written part where one looks
+            if single:  # grow the file at its final path, so a kill leaves the written part (and no temp dir)
                 internals.move_to(path)
+                shutil.rmtree(work.parent)
             conn = writer.add_connection(topic, WIFI_TYPE, typestore=store)
             next_flush_s = time.monotonic() + flush_interval_s
             try:
@@ -195,6 +197,8 @@ def write_frames(path: str | Path, frames: Iterable[Frame], topic: str = "/csi",
                 except Exception:  # the original error matters more than a failed last flush
                     pass
                 raise
+            if single:
+                work.mkdir(parents=True)  # Writer.close writes metadata.yaml there; only the storage file is kept
     finally:
         if single:
             shutil.rmtree(work.parent, ignore_errors=True)
