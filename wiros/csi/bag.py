@@ -239,9 +239,10 @@ def _bag_kind(path: Path) -> tuple[str, Path]:
     if path.is_dir():
         storage_files = _storage_files(path)
         if not (path / "metadata.yaml").is_file():
-            if storage_files:
+            if len(storage_files) == 1:  # what a rosbag2 writer leaves until it closes
                 raise _interrupted_error(path, f"no metadata.yaml beside {storage_files[0].name}")
-            raise CaptureError(path, "directory is not a rosbag2 recording (no metadata.yaml)")
+            held = f"; it holds {len(storage_files)} storage files, open them one by one" if storage_files else ""
+            raise CaptureError(path, f"directory is not a rosbag2 recording (no metadata.yaml){held}")
         for storage_file in storage_files:
             if (why := interruption(storage_file)) is not None:
                 raise _interrupted_error(path, f"{storage_file.name}: {why}")
@@ -289,6 +290,48 @@ def _iter_wifi(path: Path, topic: str | None) -> Iterator[Any]:
         raise CaptureError(path, f"corrupt or truncated recording: {type(exc).__name__}: {exc}") from exc
 
 
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a recording."""
+
+    topic: str
+    msgtype: str
+    messages: int
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What a recording holds. ``start_ns``/``end_ns`` are the first and last message log times (None if empty)."""
+
+    path: Path
+    kind: str  # "ros1" or "ros2"
+    topics: tuple[TopicInfo, ...]
+    messages: int
+    start_ns: int | None
+    end_ns: int | None
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.start_ns is None or self.end_ns is None else (self.end_ns - self.start_ns) / 1e9
+
+
+def bag_info(path: str | Path) -> BagInfo:
+    """Topics, message counts and time span of a recording (any path :func:`read_frames` accepts)."""
+    path = Path(path)
+    kind, target = _bag_kind(path)
+    try:
+        with AnyReader([target], default_typestore=wifi_typestore(kind == "ros1")) as reader:
+            counts: dict[tuple[str, str], int] = {}
+            for c in reader.connections:
+                counts[(c.topic, c.msgtype)] = counts.get((c.topic, c.msgtype), 0) + c.msgcount
+            messages = reader.message_count
+            span = (reader.start_time, reader.end_time - 1) if messages else (None, None)  # end_time is exclusive
+    except Exception as exc:  # rosbags, sqlite/apsw and mcap errors on damaged files have no common base
+        raise CaptureError(path, f"corrupt or truncated recording: {type(exc).__name__}: {exc}") from exc
+    topics = tuple(TopicInfo(topic, msgtype, n) for (topic, msgtype), n in sorted(counts.items()))
+    return BagInfo(path, kind, topics, messages, *span)
+
+
 def read_frames(path: str | Path, topic: str | None = None) -> Iterator[Frame]:
     """Frames from the ``rf_msgs/Wifi`` messages of a recording, in time order.
 
@@ -303,4 +346,5 @@ def read_frames(path: str | Path, topic: str | None = None) -> Iterator[Frame]:
             raise CaptureError(path, f"bad Wifi message: {exc}") from exc
 
 
-__all__ = ["read_frames", "wifi_message", "wifi_typestore", "write_frames"]
+__all__ = ["BagInfo", "RecorderInternalsError", "TopicInfo", "bag_info", "interruption", "read_frames",
+           "wifi_message", "wifi_typestore", "write_frames"]
