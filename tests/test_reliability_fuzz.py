@@ -201,3 +201,42 @@ def test_ten_thousand_through_the_socket_with_foreign_senders(seeds):
         for s in socks.values():
             s.close()
         source.close()
+
+
+def _frame_key(f) -> tuple:
+    return (f.rx_id, f.txmac, f.seq, f.t, f.chanspec, f.rssi_dbm, f.fc, f.n_datagrams, f.csi.tobytes(),
+            f.valid.tobytes())
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_batched_receive_path_equals_per_datagram_path(seeds):
+    """A backlog drained in one wake-up goes through ``_handle_batch``; it must count and assemble exactly as the
+    per-datagram ``_handle`` does, foreign senders, mutations, mixed bandwidths and MAC filter included."""
+    corpus = seeds["real"] + seeds["sim"]
+    mut = Mutator(corpus, seed=5)
+    r = random.Random(6)
+    items = [(d, FOREIGN if r.random() < 0.05 else ROUTER, 3000.0 + i * 1e-5) for i, d in enumerate(mut.many(20_000))]
+    reject = lambda d: d.seq % 7 != 3  # noqa: E731 - a deterministic stand-in for the receiver's MAC filter
+    one = UdpSource("127.0.0.1", 0, [ROUTER], frame_timeout_s=0.05, accept=reject)
+    many = UdpSource("127.0.0.1", 0, [ROUTER], frame_timeout_s=0.05, accept=reject)
+    try:
+        frames_one, frames_many = [], []
+        for item in items:
+            frames_one += one._handle(*item)
+        i = 0
+        while i < len(items):
+            n = r.randint(16, 700)
+            frames_many += many._handle_batch(items[i:i + n])
+            i += n
+        frames_one += one.flush()
+        frames_many += many.flush()
+        assert many.datagrams_received == one.datagrams_received == len(items)
+        assert many.datagrams_decoded == one.datagrams_decoded > 0
+        assert dict(many.drops) == dict(one.drops)
+        assert {"foreign_source", "mac_filter"} <= set(one.drops)
+        assert len(frames_one) > 100
+        assert [_frame_key(f) for f in frames_many] == [_frame_key(f) for f in frames_one]
+    finally:
+        one.close()
+        many.close()

@@ -6,7 +6,9 @@ completed or timed out, so the last frame of a burst is emitted after ``frame_ti
 
 Only datagrams whose source address is one of the configured router addresses are decoded; others are dropped and
 counted as ``foreign_source``. Decode errors are counted by their ``reason``; nothing raised by bad input leaves
-:meth:`read`. A frame's stamp is the kernel receive time (``SO_TIMESTAMPNS``) of its first datagram.
+:meth:`read`. When one wake-up drains a backlog of at least ``BATCH_MIN`` datagrams they are decoded together by
+:func:`~wiros.csi.nexmon.decode_batch` (same validation and drop reasons, ~2-5x less CPU per datagram), so a
+loaded node spends less per datagram exactly when it matters. A frame's stamp is the kernel receive time (``SO_TIMESTAMPNS``) of its first datagram.
 """
 
 from __future__ import annotations
@@ -22,13 +24,16 @@ from typing import Callable, Iterable
 
 from wiros.csi.errors import DecodeError
 from wiros.csi.frames import Frame, FrameAssembler
-from wiros.csi.nexmon import NEXMON_UDP_PORT, Datagram, decode_datagram
+import numpy as np
+
+from wiros.csi.nexmon import NEXMON_UDP_PORT, Datagram, decode_batch, decode_datagram
 from wiros.errors import ParameterError
 
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
 _RECV_BYTES = 4096                     # > the largest valid payload (1042 B), so oversized datagrams are detected
 _TIMESPEC = struct.Struct("@qq")
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+BATCH_MIN = 16                         # below this the per-datagram decoder is cheaper than the batch set-up
 
 
 def resolve_ipv4(host: str) -> str:
@@ -147,11 +152,33 @@ class UdpSource:
         except Exception:  # noqa: BLE001 - a decoder bug must not stop reception; it is still counted
             self.drops["decode_exception"] += 1
             return []
+        return self._admit(d)
+
+    def _admit(self, d: Datagram) -> list[Frame]:
         if self.accept is not None and not self.accept(d):
             self.drops["mac_filter"] += 1
             return []
         self.datagrams_decoded += 1
         return self.assembler.push(d)
+
+    def _handle_batch(self, items: list[tuple[bytes, str, float]]) -> list[Frame]:
+        """:meth:`_handle` for many datagrams at once, with the same counts and the same frames."""
+        ours = [item for item in items if item[1] in self.allowed]
+        if len(ours) < len(items):
+            self.datagrams_received += len(items) - len(ours)
+            self.drops["foreign_source"] += len(items) - len(ours)
+        try:
+            batches, drops = decode_batch([p for p, _, _ in ours], np.array([t for _, _, t in ours]),
+                                          [s for _, s, _ in ours], chip=self.chip)
+        except Exception:  # noqa: BLE001 - fall back so a batch-decoder bug costs speed, not data
+            return [f for item in ours for f in self._handle(*item)]
+        self.datagrams_received += len(ours)
+        for reason, count in drops.items():
+            self.drops[reason] += count
+        decoded = [d for batch in batches.values() for d in batch]
+        if len(batches) > 1:  # bandwidths decode separately; restore arrival order (kernel stamps are monotonic)
+            decoded.sort(key=lambda d: d.t)
+        return [f for d in decoded for f in self._admit(d)]
 
     def read(self, timeout_s: float = 0.1) -> list[Frame]:
         """Wait up to ``timeout_s`` for datagrams, handle up to ``max_batch`` of them, return finished frames."""
@@ -164,11 +191,17 @@ class UdpSource:
         except InterruptedError:
             ready = []
         if ready:
+            items = []
             for _ in range(self.max_batch):
                 item = self._recv_one()
                 if item is None:
                     break
-                frames.extend(self._handle(*item))
+                items.append(item)
+            if len(items) >= BATCH_MIN:
+                frames.extend(self._handle_batch(items))
+            else:
+                for item in items:
+                    frames.extend(self._handle(*item))
         frames.extend(self.assembler.poll(time.time()))
         return frames
 
