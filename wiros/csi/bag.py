@@ -94,9 +94,10 @@ def _storage_for(path: Path, storage: str | None) -> tuple[str, bool]:
     return (storage or implied or "mcap"), implied is not None
 
 
-def _storage_files(directory: Path) -> list[Path]:
-    """The storage files (``*.mcap``, ``*.db3``) of a rosbag2 directory, sorted."""
-    return sorted(p for p in directory.iterdir() if p.suffix in _STORAGE_SUFFIXES and p.is_file())
+def storage_files(directory: Path) -> list[Path]:
+    """The storage files (``*.mcap``, ``*.db3``) of a rosbag2 directory, sorted; hidden (temporary) files skipped."""
+    return sorted(p for p in directory.iterdir()
+                  if p.suffix in _STORAGE_SUFFIXES and not p.name.startswith(".") and p.is_file())
 
 
 class _StorageInternals:
@@ -237,13 +238,13 @@ def _interrupted_error(path: Path, why: str) -> CaptureError:
 def _bag_kind(path: Path) -> tuple[str, Path]:
     """('ros1' | 'ros2', path to open) after checking the file exists, looks like a bag and was closed properly."""
     if path.is_dir():
-        storage_files = _storage_files(path)
+        found = storage_files(path)
         if not (path / "metadata.yaml").is_file():
-            if len(storage_files) == 1:  # what a rosbag2 writer leaves until it closes
-                raise _interrupted_error(path, f"no metadata.yaml beside {storage_files[0].name}")
-            held = f"; it holds {len(storage_files)} storage files, open them one by one" if storage_files else ""
+            if len(found) == 1:  # what a rosbag2 writer leaves until it closes
+                raise _interrupted_error(path, f"no metadata.yaml beside {found[0].name}")
+            held = f"; it holds {len(found)} storage files, open them one by one" if found else ""
             raise CaptureError(path, f"directory is not a rosbag2 recording (no metadata.yaml){held}")
-        for storage_file in storage_files:
+        for storage_file in found:
             if (why := interruption(storage_file)) is not None:
                 raise _interrupted_error(path, f"{storage_file.name}: {why}")
         return "ros2", path
@@ -347,4 +348,4 @@ def read_frames(path: str | Path, topic: str | None = None) -> Iterator[Frame]:
 
 
 __all__ = ["BagInfo", "RecorderInternalsError", "TopicInfo", "bag_info", "interruption", "read_frames",
-           "wifi_message", "wifi_typestore", "write_frames"]
+           "storage_files", "wifi_message", "wifi_typestore", "write_frames"]

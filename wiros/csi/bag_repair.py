@@ -32,7 +32,7 @@ from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import dump_qos_v9
 
-from wiros.csi.bag import interruption
+from wiros.csi.bag import interruption, storage_files
 from wiros.csi.errors import CaptureError
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -102,8 +102,6 @@ def _decompress(data: bytes, compression: str) -> bytes:
 
 @dataclass
 class _Chunk:
-    offset: int                  # of the chunk record in the source file
-    length: int                  # whole record, opcode and length prefix included
     start_ns: int
     end_ns: int
     compression: str
@@ -146,7 +144,7 @@ def _record_id(record: bytes) -> int:
     return struct.unpack_from("<H", record, _PREFIX.size)[0]
 
 
-def _parse_chunk(content: bytes, offset: int, scan: _Scan) -> _Chunk:
+def _parse_chunk(content: bytes, scan: _Scan) -> _Chunk:
     if len(content) < _CHUNK_HEAD.size:
         raise _Damaged("chunk header too short")
     start_ns, end_ns, usize, crc, clen = _CHUNK_HEAD.unpack_from(content)
@@ -194,8 +192,7 @@ def _parse_chunk(content: bytes, offset: int, scan: _Scan) -> _Chunk:
             scan.add_message(channel_id, log_time_ns)
     scan.schemas.update(schemas)
     scan.channels.update(channels)
-    return _Chunk(offset, _PREFIX.size + len(content), start_ns, end_ns, compression, len(content) - pos, usize,
-                  dict(index))
+    return _Chunk(start_ns, end_ns, compression, len(content) - pos, usize, dict(index))
 
 
 def _mcap_header_end(path: Path, f, size: int) -> int:
@@ -240,7 +237,7 @@ def _scan_mcap(path: Path) -> _Scan:
                 break
             if op == _OP_CHUNK:
                 try:
-                    scan.chunks[pos] = _parse_chunk(f.read(n), pos, scan)
+                    scan.chunks[pos] = _parse_chunk(f.read(n), scan)
                 except _Damaged as exc:
                     scan.stop = f"damaged chunk at byte {pos} ({exc})"
                     break
@@ -492,16 +489,16 @@ def _metadata(storage_file: Path, storage: str) -> dict:
 
 
 def _repair_directory(path: Path) -> RepairReport:
-    storage_files = sorted(p for p in path.iterdir() if p.suffix in _STORAGE_BY_SUFFIX and p.is_file())
+    found = storage_files(path)
     metadata = path / "metadata.yaml"
-    if metadata.is_file() and all(interruption(p) is None for p in storage_files):
-        return RepairReport(path, _STORAGE_BY_SUFFIX[storage_files[0].suffix] if storage_files else "rosbag2",
+    if metadata.is_file() and all(interruption(p) is None for p in found):
+        return RepairReport(path, _STORAGE_BY_SUFFIX[found[0].suffix] if found else "rosbag2",
                             _readable_messages(path))
-    if len(storage_files) != 1:
-        found = ", ".join(sorted(p.name for p in path.iterdir())) or "nothing"
+    if len(found) != 1:
+        listing = ", ".join(sorted(p.name for p in path.iterdir())) or "nothing"
         raise CaptureError(path, f"reindex needs exactly one .mcap or .db3 storage file in the directory; found: "
-                                 f"{found}")
-    storage_file = storage_files[0]
+                                 f"{listing}")
+    storage_file = found[0]
     inner = _repair_file(storage_file)
     storage = inner.storage
     tmp = metadata.with_name(".metadata.yaml.reindex")
