@@ -95,6 +95,10 @@ def test_quick_demo_end_to_end(tmp_path):
     if "slam_ate_pre_kidnap_m" in s:
         assert math.isfinite(s["slam_ate_pre_kidnap_m"]) and 0 <= s["slam_ate_pre_kidnap_m"] < 5.0
     assert "SLAM ATE" in r.stdout and "no process left behind" in r.stdout
+    checks = {c["criterion"]: c for c in s["acceptance"]}
+    assert checks["CSI drops (excluding MAC-filtered)"]["verdict"] == ("pass" if s["csi_drops"] == 0 else "FAIL")
+    assert all(c["verdict"] in ("pass", "FAIL") or c["verdict"].startswith("n/a: ") for c in checks.values())
+    assert "acceptance criteria" in r.stdout
     # nothing of the graph survives: no process mentions the run directory, every UDP/SSH port is free again
     assert _pids_with(str(d / "run")) == []
     import socket
@@ -109,3 +113,26 @@ def test_quick_demo_end_to_end(tmp_path):
                 t.bind((addr, ssh_port))
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as u:
                 u.bind(("127.0.0.1", udp))
+
+
+def test_acceptance_checks_follow_the_issue_thresholds():
+    from wiros.demo.report import acceptance_checks
+
+    def verdicts(**summary):
+        return {name: verdict for name, _, _, verdict in acceptance_checks({"summary": summary})}
+
+    good = verdicts(**{"bearing_median_err_deg[rx_svd (bearing_node, live)]": 2.2, "odometry_ate_pre_kidnap_m": 4.0,
+                       "slam_path_gain_pre_kidnap_x": 7.0, "ap_error_median_m": 0.4, "device_error_median_m": 0.45,
+                       "localizer_error_pre_kidnap_m": 0.7, "reloc_time_s": 5.0, "csi_drops": 0})
+    assert set(good.values()) == {"pass"} and len(good) == 7
+    bad = verdicts(**{"bearing_median_err_deg[rx_svd (bearing_node, live)]": 3.5, "odometry_ate_pre_kidnap_m": 4.0,
+                      "slam_path_gain_pre_kidnap_x": 5.0, "ap_error_median_m": 0.6, "device_error_median_m": 0.55,
+                      "localizer_error_pre_kidnap_m": 0.9, "reloc_time_s": math.nan, "csi_drops": 3})
+    assert all(v == "FAIL" for k, v in bad.items() if not k.startswith("re-localized")), bad
+    assert bad["re-localized after the kidnap (s)"].startswith("n/a: never")
+    # too short a drive to show the ATE gain: not a pass, not a failure; a gain that is met anyway passes
+    short = verdicts(odometry_ate_pre_kidnap_m=0.3, slam_path_gain_pre_kidnap_x=1.2, csi_drops=0)
+    gain = next(v for k, v in short.items() if k.startswith("odometry / SLAM"))
+    assert gain.startswith("n/a: odometry drifted only 0.30 m") and "wiros demo slam" in gain
+    assert verdicts(odometry_ate_pre_kidnap_m=0.3, slam_ate_pre_kidnap_m=0.04, slam_gain_pre_kidnap_x=7.5,
+                    csi_drops=0)["odometry / SLAM ATE before the kidnap, online poses (x)"] == "pass"

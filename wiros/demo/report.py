@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-SECTIONS = ("summary", "path", "maps", "bearing-cdf", "profiles", "channel-switches", "packets")
+SECTIONS = ("summary", "acceptance", "path", "maps", "bearing-cdf", "profiles", "channel-switches", "packets")
 RELOC_OK_M = 1.0          # re-localised: localizer error below this ...
 RELOC_HOLD_S = 2.0        # ... for this long
 
@@ -133,6 +133,20 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     else:
         a["missing"]["slam"] = ("slam_node not in the graph: " + plan.missing["slam"] if "slam" in plan.missing
                                 else "no SLAM pose was recorded")
+    # the optimised keyframe path of SLAM's last nav_msgs/Path: what the acceptance tests score (wiros_slam tests)
+    path_topic = _topic(rec.paths, "slam")
+    if path_topic and len(rec.paths[path_topic]):
+        P = np.asarray(rec.paths[path_topic], float)
+        t = P[:, 0] - epoch
+        e = np.hypot(*(P[:, 1:3] - sim.trajectory(robot).pose_at(t)[:, :2]).T)
+        a["slam_path"] = np.column_stack([t, P[:, 1:4]])
+        a["slam_path_err"] = np.column_stack([t, e])
+        if (t < k_at).any():
+            summary["slam_path_ate_pre_kidnap_m"] = _rmse(e[t < k_at])
+        summary["slam_path_ate_all_m"] = _rmse(e)
+        if summary.get("slam_path_ate_pre_kidnap_m", 0) > 0 and "odometry_ate_pre_kidnap_m" in summary:
+            summary["slam_path_gain_pre_kidnap_x"] = (summary["odometry_ate_pre_kidnap_m"]
+                                                      / summary["slam_path_ate_pre_kidnap_m"])
     slam_log = out_dir / "run" / "logs" / "slam.log"
     if slam_topic and slam_log.is_file():
         summary["slam_reanchors"] = slam_log.read_text(errors="replace").count("relocalized at")
@@ -245,7 +259,63 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     summary["bearings_published"] = sum(p["bearings_out"] for p in packets)
     summary["processes_exit_codes"] = {c.spec.name: c.exit_code for c in (children or [])}
     a["summary"] = summary
+    a["acceptance"] = acceptance_checks(a)
     return a
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the acceptance criteria of the bearing and app issues, checked on this run
+
+ATE_GAIN_MIN_X = 6.0            # SLAM: ATE >= 6x smaller than odometry (P2SLAM's claim) ...
+ATE_GAIN_MIN_ODOM_M = 3.0       # ... measured where odometry has drifted > 3 m (tests/test_slam.py asserts it too)
+AP_ERROR_MAX_M = 0.5            # SLAM AP positions, median
+DEVICE_ERROR_MAX_M = 0.5        # IoT devices, median
+AOA_ERROR_MAX_DEG = 3.0         # calibrated bearings, median
+TRACK_ERROR_MAX_M = 0.8         # localizer track mode, median (criterion set on the real WiROS data)
+
+
+def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
+    """(criterion, threshold, this run, verdict) for each acceptance number of the bearing and app issues that this
+    run can measure. Verdict: ``pass``, ``FAIL`` or ``n/a: why`` (the run cannot show it, e.g. too short a path)."""
+    s = a["summary"]
+    rows: list[tuple[str, str, str, str]] = []
+
+    def add(name: str, threshold: str, value: Any, ok: bool | None, why: str = "") -> None:
+        if value is None or (isinstance(value, float) and not math.isfinite(value)):
+            rows.append((name, threshold, "not measured", f"n/a: {why or 'no data'}"))
+        else:
+            rows.append((name, threshold, _fmt(value), "pass" if ok else (f"n/a: {why}" if ok is None else "FAIL")))
+
+    live = [k for k in s if k.startswith("bearing_median_err_deg[") and "live" in k]
+    if live:
+        v = s[live[0]]
+        add("median AoA error, live bearing nodes (deg)", f"<= {AOA_ERROR_MAX_DEG:g}", v,
+            isinstance(v, float) and v <= AOA_ERROR_MAX_DEG)
+    odom = s.get("odometry_ate_pre_kidnap_m")
+    gain = s.get("slam_path_gain_pre_kidnap_x", s.get("slam_gain_pre_kidnap_x"))
+    if gain is not None:
+        short = odom is not None and odom < ATE_GAIN_MIN_ODOM_M
+        which = "optimised path" if "slam_path_gain_pre_kidnap_x" in s else "online poses"
+        add(f"odometry / SLAM ATE before the kidnap, {which} (x)", f">= {ATE_GAIN_MIN_X:g} once odometry "
+            f"drifts > {ATE_GAIN_MIN_ODOM_M:g} m", gain, None if short and gain < ATE_GAIN_MIN_X else
+            gain >= ATE_GAIN_MIN_X, f"odometry drifted only {odom:.2f} m (RMS) before the kidnap; the criterion "
+            f"needs > {ATE_GAIN_MIN_ODOM_M:g} m: run `wiros demo slam` (a 194 m loop)" if short else "")
+    if "ap_error_median_m" in s:
+        add("AP position error, median (m)", f"<= {AP_ERROR_MAX_M:g}", s["ap_error_median_m"],
+            s["ap_error_median_m"] <= AP_ERROR_MAX_M)
+    if "device_error_median_m" in s:
+        add("IoT device error, median (m)", f"<= {DEVICE_ERROR_MAX_M:g}", s["device_error_median_m"],
+            s["device_error_median_m"] <= DEVICE_ERROR_MAX_M)
+    if "localizer_error_pre_kidnap_m" in s:
+        v = s["localizer_error_pre_kidnap_m"]
+        add("localizer error before the kidnap, median (m)", f"<= {TRACK_ERROR_MAX_M:g}", v,
+            math.isfinite(v) and v <= TRACK_ERROR_MAX_M)
+    if "reloc_time_s" in s:
+        v = s["reloc_time_s"]
+        add("re-localized after the kidnap (s)", f"within the run, error < {RELOC_OK_M:g} m for {RELOC_HOLD_S:g} s",
+            v, math.isfinite(v), "never re-localized")
+    add("CSI drops (excluding MAC-filtered)", "0", s.get("csi_drops"), s.get("csi_drops") == 0)
+    return rows
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -264,7 +334,8 @@ def _plot_floor(a: dict, path: Path) -> None:
         ax.plot([p0[0], p1[0]], [p0[1], p1[1]], color="0.3", lw=1.5)
     for name, key, style in (("ground truth", "truth", dict(color="k", lw=1.2)),
                              ("odometry", "odom", dict(color="tab:orange", lw=1, ls="--")),
-                             ("SLAM", "slam", dict(color="tab:blue", lw=1.2)),
+                             ("SLAM (online)", "slam", dict(color="tab:blue", lw=1.0, alpha=0.6)),
+                             ("SLAM (optimised path)", "slam_path", dict(color="tab:cyan", lw=1.4)),
                              ("localizer", "loc", dict(color="tab:green", marker=".", ls="none", ms=3))):
         if key in a and len(a[key]):
             d = a[key]
@@ -312,7 +383,9 @@ def _plot_errors(a: dict, path: Path) -> bool:
         e = np.hypot(*(a["odom"][:, 1:3] - a["truth"][:, 1:3]).T)
         series.append(("odometry", a["odom"][:, 0], e))
     if "slam_err" in a:
-        series.append(("SLAM", *a["slam_err"].T))
+        series.append(("SLAM (online)", *a["slam_err"].T))
+    if "slam_path_err" in a:
+        series.append(("SLAM (optimised path)", *a["slam_path_err"].T))
     if "loc_err" in a:
         series.append(("localizer", *a["loc_err"].T))
     if not series:
@@ -371,6 +444,9 @@ def summary_rows(a: dict) -> list[tuple[str, str]]:
                        ("odometry_ate_pre_kidnap_m", "odometry ATE before the kidnap (m)"),
                        ("odometry_ate_post_kidnap_m", "odometry ATE after the kidnap (m)"),
                        ("slam_gain_pre_kidnap_x", "odometry / SLAM ATE before the kidnap (x)"),
+                       ("slam_path_ate_pre_kidnap_m", "SLAM optimised path ATE before the kidnap (m)"),
+                       ("slam_path_ate_all_m", "SLAM optimised path ATE whole run (m)"),
+                       ("slam_path_gain_pre_kidnap_x", "odometry / SLAM optimised path ATE before the kidnap (x)"),
                        ("slam_reanchors", "SLAM re-anchors (localizer fixes)"),
                        ("reloc_error_m", "re-localization error (m)"), ("reloc_time_s", "re-localization time (s)"),
                        ("localizer_error_pre_kidnap_m", "localizer error before the kidnap, median (m)"),
@@ -407,6 +483,12 @@ def print_summary(a: dict) -> None:
     for k, v in rows:
         print(f"{k:<{w}}  {v}")
     print("-" * (w + 40))
+    checks = a.get("acceptance", [])
+    if checks:
+        w = max(len(c[0]) for c in checks)
+        print("acceptance criteria of the bearing and app issues on this run:")
+        for name, threshold, value, verdict in checks:
+            print(f"  {name:<{w}}  {value:>8}  ({threshold})  {verdict}")
 
 
 def write_report(a: dict, out_dir: Path) -> Path:
@@ -429,6 +511,12 @@ def write_report(a: dict, out_dir: Path) -> Path:
     parts.append('<h2 id="summary">Summary</h2><table>' + "".join(
         f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in summary_rows(a)) + "</table>")
 
+    if a.get("acceptance"):
+        parts.append('<h2 id="acceptance">Acceptance criteria on this run</h2><p>The numbers the bearing and app '
+                     'issues accept, measured on this run (n/a: this run cannot show it, and why).</p><table><tr>'
+                     '<th>criterion</th><th>accepted</th><th>this run</th><th>verdict</th></tr>' + "".join(
+                         f"<tr><td>{e(n)}</td><td>{e(t)}</td><td>{e(v)}</td><td>{e(d)}</td></tr>"
+                         for n, t, v, d in a["acceptance"]) + "</table>")
     parts.append('<h2 id="path">Robot path over the floor plan</h2>')
     if "path" in a["missing"]:
         parts.append(missing(a["missing"]["path"]))
@@ -510,4 +598,4 @@ def write_report(a: dict, out_dir: Path) -> Path:
     return path
 
 
-__all__ = ["SECTIONS", "analyse", "print_summary", "summary_rows", "write_report"]
+__all__ = ["SECTIONS", "acceptance_checks", "analyse", "print_summary", "summary_rows", "write_report"]

@@ -73,7 +73,9 @@ def run_demo(scenario: str = "office", *, duration_s: float | None = None, out: 
     report = write_report(analysis, out_dir)
     print_summary(analysis)
     print(f"wiros demo: report {report}" + (f"; leftover processes {left}" if left else "; no process left behind"))
-    (out_dir / "summary.json").write_text(json.dumps(analysis["summary"], indent=2, default=str))
+    summary = dict(analysis["summary"], acceptance=[dict(zip(("criterion", "accepted", "this_run", "verdict"), row))
+                                                    for row in analysis["acceptance"]])
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return DemoResult(out_dir, report, analysis["summary"], left, failure)
 
 
@@ -90,17 +92,23 @@ def _dump_recording(r, run_dir: Path) -> None:
             f.write(",".join(repr(float(v)) for v in row) + "\n")
 
 
+def _bar_interval_s() -> float:
+    # on a terminal the bar redraws in place; in a log file (CI, `make demo > log`) every redraw is a new line
+    return 0.1 if sys.stderr.isatty() else 10.0
+
+
 def _start_with_progress(sup, progress: bool) -> None:
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(sup.config.processes), desc="starting", unit="proc", leave=False)
+        bar = tqdm(total=len(sup.config.processes), desc="starting", unit="proc", leave=False,
+                   mininterval=_bar_interval_s())
     orig = sup._emit
 
     def emit(child, line):
         orig(child, line)
         if bar is not None and line == "ready\n":
-            bar.set_postfix_str(child.spec.name)
+            bar.set_postfix_str(child.spec.name, refresh=False)
             bar.update(1)
     sup._emit = emit
     try:
@@ -117,9 +125,10 @@ def _run_with_progress(sup, rec: Recorder, epoch: float | None, duration_s: floa
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=round(duration_s, 1), desc="simulating", unit="sim s", bar_format="{l_bar}{bar}| "
-                   "{n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}] {postfix}")
+                   "{n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}] {postfix}", mininterval=_bar_interval_s())
     start = epoch if epoch is not None else time.time()
     deadline = time.monotonic() + max(30.0, 3 * duration_s + 30)
+    last_draw = -float("inf")
     try:
         while not sup.stop_requested:
             msg = sup.poll()
@@ -127,12 +136,13 @@ def _run_with_progress(sup, rec: Recorder, epoch: float | None, duration_s: floa
                 sup.failure = msg
                 return msg
             t_sim = time.time() - start
-            if bar is not None:
+            if bar is not None and time.monotonic() - last_draw >= bar.mininterval:
+                last_draw = time.monotonic()
                 with rec.lock:
                     n_csi = sum(rec.rec.csi_counts.values())
                     n_b = sum(len(v) for v in rec.rec.bearings.values())
                 bar.n = round(min(max(t_sim, 0.0), duration_s), 1)
-                bar.set_postfix_str(f"csi {n_csi}, bearings {n_b}")
+                bar.set_postfix_str(f"csi {n_csi}, bearings {n_b}", refresh=False)
                 bar.refresh()
             if t_sim >= duration_s + 0.5:
                 return None
