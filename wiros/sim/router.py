@@ -758,21 +758,40 @@ class ControlServer:
 # ---------------------------------------------------------------------------------------------------------------
 # UDP emitter
 
+EMIT_WINDOW_S = 0.25     # simulation seconds per simulator call: bounds the datagrams held in memory at once
+MAX_LAG_S = 2.0          # wall seconds the emitter may fall behind the scene clock before it drops the backlog
+
+
 class Emitter:
-    """Sends the router's datagrams in (scaled) real time from ``(address, 5500)`` to a loopback destination."""
+    """Sends the router's datagrams in (scaled) real time from ``(address, 5500)`` to a loopback destination.
+
+    Every ``tick_s`` it emits what was heard since the last tick, asking the source for at most ``window_s``
+    simulation seconds at a time, so the datagrams held at once stay bounded however far behind it is (issue #8:
+    one call for a whole multi-second backlog kept every payload of it alive). A backlog longer than ``max_lag_s``
+    wall seconds (a CPU-starved machine) is dropped, like firmware whose host cannot keep up: emission resumes at
+    the scene clock and ``skipped_s`` counts the simulation seconds never sent (``skips`` the events).
+    """
 
     def __init__(self, router: VirtualRouter, address: str, dest: tuple[str, int], *, epoch_unix_s: float,
-                 time_scale: float = 1.0, tick_s: float = 0.02, registry: BeaconRegistry | None = None) -> None:
+                 time_scale: float = 1.0, tick_s: float = 0.02, registry: BeaconRegistry | None = None,
+                 window_s: float = EMIT_WINDOW_S, max_lag_s: float = MAX_LAG_S) -> None:
         self.router = router
         self.address = require_loopback(address, "router address")
         self.dest = (require_loopback(dest[0], "UDP destination"), int(dest[1]))
         if not 0 < time_scale <= 100:
             raise ParameterError(f"time scale {time_scale} not in (0, 100]")
+        if not 0 < window_s <= 10 or not 0 < max_lag_s <= 600:
+            raise ParameterError(f"emit window {window_s} s not in (0, 10] or max lag {max_lag_s} s not in (0, 600]")
         self.time_scale = float(time_scale)
         self.epoch = float(epoch_unix_s)
         self.tick_s = float(tick_s)
+        self.window_s = float(window_s)
+        self.max_lag_s = float(max_lag_s)
         self.registry = registry
         self.sent = 0
+        self.skipped_s = 0.0
+        self.skips = 0
+        self.lag_s = 0.0                     # simulation seconds behind the scene clock at the last tick
         self._stop = threading.Event()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -791,22 +810,35 @@ class Emitter:
         beacons: list[Beacon] = []
         next_poll = 0.0
         while not self._stop.wait(self.tick_s):
-            t1 = self.sim_time()
+            now = self.sim_time()
             if self.registry is not None and time.monotonic() >= next_poll:
                 beacons = self.registry.beacons(exclude=self.router.router_id)
                 next_poll = time.monotonic() + 0.1
+            self.lag_s = now - t0
+            if self.lag_s > self.max_lag_s * self.time_scale:
+                self.skipped_s += self.lag_s
+                self.skips += 1
+                print(f"virtual_router {self.router.router_id}: {self.lag_s:.1f} s behind the scene clock, "
+                      f"dropped that backlog ({self.skips} times, {self.skipped_s:.1f} s so far)", file=sys.stderr)
+                t0 = now
+            # bounded: (now - t0) / window_s <= max_lag_s * time_scale / window_s calls
+            while t0 < now and not self._stop.is_set():
+                t1 = min(now, t0 + self.window_s)
+                self._emit(t0, t1, beacons)
+                t0 = t1
+
+    def _emit(self, t0: float, t1: float, beacons: Sequence[Beacon]) -> None:
+        try:
+            payloads = self.router.emitted_datagrams(t0, t1, beacons)
+        except Exception as exc:  # a simulator failure must not kill the router silently
+            print(f"virtual_router {self.router.router_id}: simulator error: {exc!r}", file=sys.stderr)
+            return
+        for _, p in payloads:
             try:
-                payloads = self.router.emitted_datagrams(t0, t1, beacons)
-            except Exception as exc:  # a simulator failure must not kill the router silently
-                print(f"virtual_router {self.router.router_id}: simulator error: {exc!r}", file=sys.stderr)
-                payloads = []
-            for _, p in payloads:
-                try:
-                    self.sock.sendto(p, self.dest)
-                    self.sent += 1
-                except OSError:
-                    pass
-            t0 = t1
+                self.sock.sendto(p, self.dest)
+                self.sent += 1
+            except OSError:
+                pass
 
     def close(self) -> None:
         self._stop.set()
