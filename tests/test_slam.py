@@ -217,3 +217,29 @@ def test_temporally_correlated_errors_with_inflated_sigma():
         run = make_run(seed, error_corr_time_s=2.0)
         ate, ate_odom, ap_err = _score(run, _drive(run, SlamConfig(bearing_sigma_scale=2.0)))
         assert ate_odom / ate >= 5.0 and max(ap_err) < 3.0, (seed, ate, ate_odom, ap_err)
+
+
+def test_bearing_min_interval_thins_each_link_separately():
+    from wiros.bearing.types import Bearing
+
+    aps = [ApSpec("ap0", "ap0", "02:00:00:00:00:01"), ApSpec("ap1", "ap1", "02:00:00:00:00:02")]
+
+    def feed(interval_s: float) -> dict:
+        be = SlamBackend(aps, "robot", "02:00:00:00:00:99", SlamConfig(bearing_min_interval_s=interval_s))
+        be.add_odometry(0.0, 0.0, 0.0, 0.0)
+        for k in range(150):                      # 10 s at 15 Hz on each of three links
+            t = k / 15.0
+            for rx, tx in (("robot", "02:00:00:00:00:01"), ("robot", "02:00:00:00:00:02"),
+                           ("ap0", "02:00:00:00:00:99")):
+                be.add_bearing(Bearing(t, rx, tx, 36, 20, -50.0, 0.1))
+        return be.stats
+
+    every = feed(0.0)
+    assert every["thinned"] == 0 and every["bearings_in"] == 450
+    assert feed(1.0 / 15.0)["thinned"] == 0        # a stream at exactly 1/interval keeps every sample
+    half = feed(0.5)
+    kept_per_link = 150 - half["thinned"] / 3
+    assert half["thinned"] % 3 == 0                # the same on every link: links do not share a clock
+    assert kept_per_link == math.ceil(150 / math.ceil(0.5 * 15))   # at 15 Hz, every 8th bearing (0.533 s apart)
+    with pytest.raises(ParameterError):
+        SlamConfig(bearing_min_interval_s=-1.0)

@@ -111,7 +111,8 @@ def test_fixes_next_to_an_ap_do_not_reanchor():
 
 def test_bearings_are_held_off_while_a_jump_is_pending():
     from types import SimpleNamespace
-    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None,
+                     SlamConfig(bearing_min_interval_s=0.0))   # every bearing of the 10 Hz stream reaches the hold-off
     kidnap, first_far = 10.0, None
     for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
         be.add_bearing(SimpleNamespace(t=float(ti), rx_id="robot", txmac="02:00:00:00:01:01", rssi_dbm=-50.0,

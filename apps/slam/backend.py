@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import bisect
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -37,6 +38,7 @@ from .apinit import init_ap_pose
 X = gtsam.symbol_shorthand.X
 A = gtsam.symbol_shorthand.A
 BIAS = gtsam.symbol_shorthand.B(0)     # odometry heading bias (rad per metre), a gtsam Vector of size 1
+_MAX_LINKS = 4096                      # links remembered for bearing_min_interval_s (least recently heard evicted)
 
 
 class _BiasedOdometry:
@@ -104,6 +106,10 @@ class SlamConfig:
     bearing_sigma_min_rad: float = np.deg2rad(2.0)
     bearing_sigma_scale: float = 1.0
     min_rssi_dbm: float = -95.0
+    # at most one bearing per (rx_id, txmac) link per this interval (0 = all). Live multipath errors persist over
+    # ~0.5-1 s of motion, so a 15 Hz stream is not 15 independent measurements a second; feeding them all made the
+    # map overconfident (slam scene, 300 s live run offline: ATE 1.36 m with all, 0.63 m at 0.5 s)
+    bearing_min_interval_s: float = 0.5
     gate_k: float = 3.0                    # innovation gate, in combined sigmas
     gate_after_factors: int = 40           # gate an AP's bearings only once it has this many factors
     init_min_bearings: int = 30
@@ -139,6 +145,8 @@ class SlamConfig:
         for name in ("kf_dist_m", "kf_angle_rad", "kf_dt_s", "bearing_sigma_min_rad", "gate_k", "robust_k"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.bearing_min_interval_s >= 0:
+            raise ParameterError(f"bearing_min_interval_s must be >= 0, got {self.bearing_min_interval_s!r}")
 
 
 @dataclass
@@ -214,8 +222,9 @@ class SlamBackend:
         self._suspect_since: float | None = None    # first of the current run of far fixes (see offer_fix)
         self._suspect_last = 0.0                    # ... and the latest
         self.update_times_s: list[float] = []
+        self._link_last_t: OrderedDict[tuple[str, str], float] = OrderedDict()   # see bearing_min_interval_s
         self.stats: dict[str, int] = {k: 0 for k in (
-            "bearings_in", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
+            "bearings_in", "thinned", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
             "dropped_bad_value", "dropped_suspect", "gated", "factors", "buffered", "ap_initialised", "fixes_in",
             "fixes_untrusted", "reanchors")}
 
@@ -255,6 +264,17 @@ class SlamBackend:
         if self._odom_t and b.t < self._odom_t[0]:
             self.stats["dropped_before_odom"] += 1
             return
+        if self.cfg.bearing_min_interval_s > 0:
+            link = (b.rx_id, b.txmac.lower())
+            last = self._link_last_t.get(link)
+            # (1 ns slack: a stream at exactly 1/interval keeps every sample despite float rounding)
+            if last is not None and 0.0 <= b.t - last < self.cfg.bearing_min_interval_s - 1e-9:
+                self.stats["thinned"] += 1
+                return
+            self._link_last_t[link] = float(b.t)
+            self._link_last_t.move_to_end(link)
+            if len(self._link_last_t) > _MAX_LINKS:
+                self._link_last_t.popitem(last=False)
         self._seq += 1
         bisect.insort(self._pending, (float(b.t), self._seq, b), key=lambda e: (e[0], e[1]))
         if self._odom_t and b.t <= self._odom_t[-1]:

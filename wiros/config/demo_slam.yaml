@@ -1,8 +1,9 @@
 # `wiros demo slam`: the 194 m office loop of wiros/sim/scenes/slam.yaml, run live as separate processes on loopback.
-# One loop takes ~200 s at 1 m/s: run it with --duration 240 (the default here; ~8 min of wall time). The default
+# One loop takes ~200 s at 1 m/s, so the kidnap comes after the loop has closed (the SLAM acceptance criterion, ATE
+# >= 6x smaller than odometry, is about closed loops with > 3 m of odometry drift; ~6 min of wall time). The default
 # scenario is `office` (demo_office.yaml, a 64 m loop in a minute). Keys map 1:1 onto wiros.demo.scenario.DemoConfig.
 scene: slam                  # shipped scene (or a scene YAML path)
-duration_s: 240.0            # simulated seconds (`--duration` overrides); < 200 s does not close the loop
+duration_s: 300.0            # simulated seconds (`--duration` overrides); < 200 s does not close the loop
 quick_duration_s: 8.0        # with --quick
 seed: 1                      # simulator seed (every router runs the same scene and seed)
 # load: chosen so the whole graph keeps up on 2 cores
@@ -14,8 +15,9 @@ nss_mask: 1                  # report one spatial stream per frame (4 datagrams 
 max_aps: 0                   # 0 = every AP of the scene
 quick_max_aps: 3             # APs kept with --quick
 impairments: {chain_offsets: false}   # deployed routers taken as calibrated (calibration has its own scenario)
-# the kidnap: teleport at this fraction of the run; the truth jumps shift_s further along the loop, odometry does not
-kidnap_at_frac: 0.5
+# the kidnap: teleport at this fraction of the run (t = 210 s, just after the loop closed); the truth jumps shift_s
+# further along the loop, odometry does not; 90 s are left to re-localize
+kidnap_at_frac: 0.7
 kidnap_shift_s: 60.0
 # bearing nodes (wiros/config/bearing_node.yaml documents every parameter)
 algorithm: rx_svd

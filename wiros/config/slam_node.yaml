@@ -18,6 +18,8 @@ slam:
   bearing_sigma_min_deg: 2.0     # floor on a bearing's reported sigma
   bearing_sigma_scale: 1.0       # multiply reported sigmas; ~2 when errors are correlated over seconds (real data)
   min_rssi_dbm: -95.0            # bearings weaker than this are dropped (counted)
+  bearing_min_interval_s: 0.5    # at most one bearing per (receiver, transmitter) link per this interval (counted
+                                 #   as thinned; 0 = all): multipath errors persist for ~0.5-1 s of motion
   gate_k: 3.0                    # innovation gate in combined sigmas (measurement + prediction), once an AP is settled
   gate_after_factors: 40         # ... i.e. once it has this many bearing factors
   init_min_bearings: 30          # an AP is initialised from buffered bearings (RANSAC + Gauss-Newton) once it has

@@ -289,7 +289,7 @@ def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
     live = [k for k in s if k.startswith("bearing_median_err_deg[") and "live" in k]
     if live:
         v = s[live[0]]
-        add("median AoA error, live bearing nodes (deg)", f"<= {AOA_ERROR_MAX_DEG:g}", v,
+        add("median AoA error, live bearing nodes (deg)", f"<= {AOA_ERROR_MAX_DEG:g} (#5: calibrated, held-out poses)", v,
             isinstance(v, float) and v <= AOA_ERROR_MAX_DEG)
     odom = s.get("odometry_ate_pre_kidnap_m")
     gain = s.get("slam_path_gain_pre_kidnap_x", s.get("slam_gain_pre_kidnap_x"))
@@ -297,18 +297,18 @@ def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
         short = odom is not None and odom < ATE_GAIN_MIN_ODOM_M
         which = "optimised path" if "slam_path_gain_pre_kidnap_x" in s else "online poses"
         add(f"odometry / SLAM ATE before the kidnap, {which} (x)", f">= {ATE_GAIN_MIN_X:g} once odometry "
-            f"drifts > {ATE_GAIN_MIN_ODOM_M:g} m", gain, None if short and gain < ATE_GAIN_MIN_X else
+            f"drifts > {ATE_GAIN_MIN_ODOM_M:g} m (#6, slam scene)", gain, None if short and gain < ATE_GAIN_MIN_X else
             gain >= ATE_GAIN_MIN_X, f"odometry drifted only {odom:.2f} m (RMS) before the kidnap; the criterion "
             f"needs > {ATE_GAIN_MIN_ODOM_M:g} m: run `wiros demo slam` (a 194 m loop)" if short else "")
     if "ap_error_median_m" in s:
-        add("AP position error, median (m)", f"<= {AP_ERROR_MAX_M:g}", s["ap_error_median_m"],
+        add("AP position error, median (m)", f"<= {AP_ERROR_MAX_M:g} (#6, slam scene)", s["ap_error_median_m"],
             s["ap_error_median_m"] <= AP_ERROR_MAX_M)
     if "device_error_median_m" in s:
-        add("IoT device error, median (m)", f"<= {DEVICE_ERROR_MAX_M:g}", s["device_error_median_m"],
+        add("IoT device error, median (m)", f"<= {DEVICE_ERROR_MAX_M:g} (#6, iot scene)", s["device_error_median_m"],
             s["device_error_median_m"] <= DEVICE_ERROR_MAX_M)
     if "localizer_error_pre_kidnap_m" in s:
         v = s["localizer_error_pre_kidnap_m"]
-        add("localizer error before the kidnap, median (m)", f"<= {TRACK_ERROR_MAX_M:g}", v,
+        add("localizer error before the kidnap, median (m)", f"<= {TRACK_ERROR_MAX_M:g} (#6, track mode, real data)", v,
             math.isfinite(v) and v <= TRACK_ERROR_MAX_M)
     if "reloc_time_s" in s:
         v = s["reloc_time_s"]
