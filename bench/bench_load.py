@@ -316,6 +316,12 @@ def run(args: argparse.Namespace) -> dict:
             a["rss_mb"] += rss[-1]
             a["rss_first_mb"] = a.get("rss_first_mb", 0.0) + rss[0]
             a["rss_slope_mb_per_min"].append(slope(t, rss) * 60)
+            half = [j for j, tj in enumerate(t) if tj >= (t[0] + t[-1]) / 2]   # growth that is not warm-up
+            if len(half) >= 3:
+                a.setdefault("rss_slope_2nd_half", []).append(slope([t[j] for j in half], [rss[j] for j in half]) * 60)
+            series = a.setdefault("rss_series_mb", {})
+            for tj, rj in zip(t, rss):
+                series[round(tj)] = series.get(round(tj), 0.0) + rj
             tm = [(t[j] + t[j + 1]) / 2 for j in range(len(t) - 1)]
             pct = [100 * (cpu[j + 1] - cpu[j]) / max(1e-6, t[j + 1] - t[j]) for j in range(len(t) - 1)]
             a["cpu_pct_slope_per_min"].append(slope(tm, pct) * 60)
@@ -325,6 +331,9 @@ def run(args: argparse.Namespace) -> dict:
             a["rss_mb"] = round(a["rss_mb"], 1)
             a["rss_first_mb"] = round(a["rss_first_mb"], 1)
             a["rss_slope_mb_per_min"] = round(float(np.max(np.abs(a["rss_slope_mb_per_min"]))), 3)
+            if "rss_slope_2nd_half" in a:
+                a["rss_slope_2nd_half_mb_per_min"] = round(float(np.max(np.abs(a.pop("rss_slope_2nd_half")))), 3)
+            a["rss_series_mb"] = [[tj, round(v, 1)] for tj, v in sorted(a["rss_series_mb"].items())]
             a["cpu_pct_slope_per_min"] = round(float(np.nanmax(np.abs(a["cpu_pct_slope_per_min"]))), 2)
             a.pop("span_s")
         result["processes"] = agg
@@ -379,7 +388,9 @@ def main() -> int:
         Path(args.json).write_text(text)
     if not args.no_write:
         with RESULTS.open("a") as f:
-            f.write(f"\n<!-- load bench raw ({datetime.date.today()}): {json.dumps(r)} -->\n")
+            brief = dict(r, processes={k: {n: v for n, v in a.items() if n != "rss_series_mb"}
+                                       for k, a in r.get("processes", {}).items()})
+            f.write(f"\n<!-- load bench raw ({datetime.date.today()}): {json.dumps(brief)} -->\n")
     return 0 if not r["ports_still_bound"] and not r["children_alive"] else 1
 
 
