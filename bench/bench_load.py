@@ -152,13 +152,14 @@ class Observer:
         self.latency_s: list[float] = []
         self.latency_t: list[float] = []
         self.status: dict[str, object] = {}
-        self.bearing_status: list = []
         self.counting = False
         q = QoSProfile(depth=100)
         self.node.create_subscription(Wifi, "/csi", self._on_wifi, q, raw=True)
         self.node.create_subscription(Bearing, "/bearing", self._on_bearing, q)
         for i in range(n):
             self.node.create_subscription(CsiStatus, f"/r{i + 1}/status", self._on_status, 10)
+        self.bearing_status: dict[str, object] = {}      # the bearing node's per-receiver status (frames in/out)
+        self.node.create_subscription(CsiStatus, "/status", self._on_bearing_status, 50)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
@@ -181,6 +182,9 @@ class Observer:
 
     def _on_status(self, msg) -> None:
         self.status[msg.rx_id] = msg
+
+    def _on_bearing_status(self, msg) -> None:
+        self.bearing_status[msg.rx_id] = msg
 
     def close(self) -> None:
         self._stop.set()
@@ -292,6 +296,10 @@ def run(args: argparse.Namespace) -> dict:
                             kernel_drops=kdrop, other_drops=drops,
                             published=int(st.frames_published) if st else 0,
                             subscribed=obs.wifi.get(addrs[i], 0)))
+            bst = obs.bearing_status.get(addrs[i])
+            if bst is not None:   # cumulative since the node started (it saw no frames before the streams began)
+                per[-1].update(bearing_node_in=int(bst.datagrams_received), bearing_node_out=int(bst.frames_published),
+                               bearing_node_drops=dict(zip(bst.drop_reasons, map(int, bst.drop_counts))))
         result["elapsed_s"] = round(elapsed, 1)
         result["per_router"] = per
         lat = np.asarray(obs.latency_s)
