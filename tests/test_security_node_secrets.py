@@ -95,9 +95,11 @@ def test_password_not_in_logs_ps_or_cmdline(source, virtual_router_factory, ros_
                                                                             enumerate(cmdlines)}}
     texts.update({str(f): data for f, data in files.items()})
     _assert_nowhere(SECRET, texts)
-    # the file route keeps it out of the environment too; the env route cannot (readable by the same uid and root
-    # only) -- which also shows this /proc scan finds the password where it is
-    assert (SECRET.encode() in environ) == (source == "env")
+    # neither route leaves it in the environment block that /proc/<pid>/environ and `ps e` show: the node takes
+    # $WIROS_SSH_PASSWORD and overwrites it there (control: the variable itself is still listed, masked)
+    assert SECRET.encode() not in environ
+    masked = b"WIROS_SSH_PASSWORD=" + b"*" * len(SECRET) + b"\0"
+    assert (masked in environ) == (source == "env")
 
 
 @pytest.mark.parametrize("source", ["env", "file"])

@@ -9,8 +9,9 @@
 - Service ``configure_csi`` (rf_msgs/ConfigureCSI) changes channel, bandwidth and MAC filter at run time.
 
 Every parameter is documented in ``wiros/config/csi_node.yaml``. Invalid parameters at start-up: a clear log line
-and exit status 2. The SSH password is read from ``ssh_password_file`` or ``$WIROS_SSH_PASSWORD`` (the ``ssh_password``
-parameter works but is visible to anyone on the ROS graph until the node removes it after start-up).
+and exit status 2. The SSH password is read from ``ssh_password_file`` or ``$WIROS_SSH_PASSWORD`` (taken out of the
+process environment, ``/proc/<pid>/environ`` included, at start-up; the ``ssh_password`` parameter works but is
+visible to anyone on the ROS graph until the node removes it after start-up).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from wiros.csi.switching import ChannelSwitchPolicy, DowntimeMeter, SwitchConfig
 from wiros.errors import ParameterError
 from wiros.params import coerce_types
 from wiros.ros.runtime import run_node
+from wiros.secret_env import take_env_secret
 
 NODE_NAME = "wiros_csi_node"
 PASSWORD_ENV = "WIROS_SSH_PASSWORD"
@@ -227,7 +229,11 @@ class CsiNode(Node):
         for name, (default, doc) in PARAMETERS.items():
             self.declare_parameter(name, default, ParameterDescriptor(description=doc))
         values = {name: self.get_parameter(name).value for name in PARAMETERS}
-        self.cfg = validate_config(values, node_name=self.get_fully_qualified_name())
+        env = dict(os.environ)
+        secret = take_env_secret(PASSWORD_ENV)   # also scrubbed from /proc/<pid>/environ (`ps e`)
+        if secret is not None:
+            env[PASSWORD_ENV] = secret
+        self.cfg = validate_config(values, env=env, node_name=self.get_fully_qualified_name())
         self.undeclare_parameter("ssh_password")   # keep a password given as a parameter off the ROS graph
         c = self.cfg
         self._capture = _Capture(c.channel, c.bw, str(MacFilter.parse(c.mac_filter)) if c.mac_filter else "")
