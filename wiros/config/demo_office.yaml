@@ -43,7 +43,10 @@ robot_csi_params: {channel: 36, scan_period_s: 8.0, scan_settle_s: 1, auto_switc
 slam_params: {slam.bearing_sigma_scale: 0.65, slam.init_min_robot_side: 0, slam.odom_sigma_xy_per_m: 0.01,
               slam.odom_sigma_yaw_per_m: 0.002, slam.reanchor_jump_m: 4.0,
               slam.reanchor_hold_s: 2.0, slam.reanchor_max_spread_m: 2.0}
-localizer_params: {}         # e.g. localizer.sigma_floor_deg: 4.0 (wiros/config/localizer.yaml)
+# localizer (wiros/config/localizer.yaml): its motion prior was fitted on the real WiROS data (a robot at
+# ~0.3 m/s); this robot drives at 1 m/s, so the random walk is 1 m/sqrt(s) and held bearings age at 1 m/s
+# (replayed offline on recorded demo runs: median error 0.68 -> 0.32 m office, 3.6 -> 1.9 m slam)
+localizer_params: {localizer.walk_sigma_m_rts: 1.0, localizer.speed_prior_m_s: 1.0}
 iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_mapper.yaml)
 # static single-antenna transmitters for the IoT mapper, each on the channel of the AP next to it, so the robot
 # hears it while it follows that AP
