@@ -45,6 +45,25 @@ def test_online_track_matches_truth_and_drops_repeats():
     assert not loc.add(40.0, aps[0].rx_id, math.nan, 0.1) and loc.n_bad == 1
 
 
+@pytest.mark.parametrize("mode", ["track", "snapshot"])
+def test_online_survives_a_gap_in_the_bearings(mode):
+    """A pause longer than the window (a stalled bearing node, a router reboot) empties the buffer for the keyframes
+    inside the gap; the live demo's localizer once crashed there (IndexError in gather_windows)."""
+    aps, b, truth_at, _, _ = _scenario(0)
+    loc = OnlineLocalizer(aps, mode, LocalizerConfig())
+    outs = []
+    for i, (t, a, aoa, s) in enumerate(zip(b.t, b.ap_index, b.aoa_rad, b.sigma_rad)):
+        if 10.0 < t < 25.0 or t > 40.0:       # 15 s without any bearing
+            continue
+        loc.add(float(t), aps[a].rx_id, float(aoa), float(s), seq=i)
+        outs += loc.advance()
+    t = np.array([o.t for o in outs])
+    assert (t < 10.0).any() and (t > 25.0).any()      # fixes before and after the gap ...
+    assert not ((t > 10.0 + LocalizerConfig().window_s + 1.0) & (t < 25.0)).any()   # ... none made up inside it
+    late = t > 30.0
+    assert np.median(np.linalg.norm(np.array([o.xy for o in outs])[late] - truth_at(t[late]), axis=1)) < 1.0
+
+
 def test_online_reports_lost_after_kidnap():
     aps, b, _, _, _ = _scenario(1)
     loc = OnlineLocalizer(aps, "track", LocalizerConfig())

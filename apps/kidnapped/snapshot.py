@@ -75,6 +75,9 @@ def gather_windows(b: BearingArrays, n_aps: int, epochs: np.ndarray, cfg: Locali
         newest[:, a] = cols_idx[-per]
     flat = np.stack(cols_idx, axis=1)
     valid = flat >= 0
+    if len(b.t) == 0:                          # nothing to gather (e.g. a gap in the stream): every slot invalid
+        zeros = np.zeros(flat.shape)
+        return np.stack(cols_ap, axis=1), zeros, zeros.copy(), valid, newest, zeros.copy()
     safe = np.where(valid, flat, 0)
     age = np.where(valid, epochs[:, None] - b.t[safe], 0.0)
     return np.stack(cols_ap, axis=1), b.aoa_rad[safe], b.sigma_rad[safe], valid, newest, age
