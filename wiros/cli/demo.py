@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help="run the live end-to-end demo on loopback and write a report",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("scenario", nargs="?", default="office",
-                   help="demo scenario (default: office, a 64 m loop in a minute; slam: the 194 m loop, 240 s)")
+                   help="demo scenario (default: office, a 64 m loop in a minute; slam: the 194 m loop, 300 s)")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's, 60 for office)")
     p.add_argument("--out", default="out", help="output directory (default: out)")
     p.add_argument("--quick", action="store_true", help="a few seconds of simulated time and fewer APs")

@@ -17,6 +17,7 @@ import numpy as np
 SECTIONS = ("summary", "acceptance", "path", "maps", "bearing-cdf", "profiles", "channel-switches", "packets")
 RELOC_OK_M = 1.0          # re-localised: localizer error below this ...
 RELOC_HOLD_S = 2.0        # ... for this long
+PATH_BREAK_M = 2.0        # SLAM path points further apart than this are a re-anchor: not joined in the plots
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -348,7 +349,11 @@ def _plot_floor(a: dict, path: Path) -> None:
                                 arrowprops=dict(arrowstyle="->", color="red", ls=":"))
                     ax.plot([], [], color="red", ls=":", label="kidnap (teleport)")
             else:
-                ax.plot(d[:, 1], d[:, 2], label=name, **style)
+                xy = d[:, 1:3].astype(float)
+                if key.startswith("slam") and len(xy) > 1:   # a re-anchor is a jump, not a drive: break the line
+                    gap = np.flatnonzero(np.hypot(*np.diff(xy, axis=0).T) > PATH_BREAK_M) + 1
+                    xy = np.insert(xy, gap, np.nan, axis=0)
+                ax.plot(xy[:, 0], xy[:, 1], label=name, **style)
     for ap in sc.aps:
         ax.plot(ap.pose[0], ap.pose[1], "^", color="tab:red", ms=9)
         ax.annotate(ap.id, ap.pose[:2], textcoords="offset points", xytext=(4, 4), fontsize=8)
