@@ -39,11 +39,10 @@ robot_csi_params: {channel: 36, scan_period_s: 10.0, scan_settle_s: 1, auto_swit
 # off with sub-metre claimed sigma); the kidnap jumps ~40 m, the localizer's fixes scatter ~4 m: re-anchor on 8 m
 slam_params: {slam.bearing_sigma_scale: 1.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
               slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 3.0}
-# localizer (wiros/config/localizer.yaml): the nodes' sigmas carry the 20 MHz floor (the live errors are ~5 deg);
-# its motion prior was fitted on the real WiROS data (a robot at
-# ~0.3 m/s); this robot drives at 1 m/s, so the random walk is 1 m/sqrt(s) and held bearings age at 1 m/s
-# (replayed offline on recorded demo runs: median error 0.68 -> 0.32 m office, 3.6 -> 1.9 m slam)
-localizer_params: {localizer.walk_sigma_m_rts: 1.0, localizer.speed_prior_m_s: 1.0}
+# localizer (wiros/config/localizer.yaml): the packaged motion prior (0.3 m/sqrt(s), fitted on the real data). The
+# office demo loosens it for its 1 m/s robot; here that made the fixes jumpier and, through SLAM's re-anchoring and
+# hold-offs, the live map worse in 3 of 3 runs (SLAM ATE before the kidnap ~2 m instead of 0.3-0.6 m)
+localizer_params: {}
 iot_params: {}               # e.g. mapper.min_bearings: 10 (wiros/config/iot_mapper.yaml)
 # static transmitters added to the scene for the IoT mapper (single antenna, on the channel the robot hears early on)
 devices:
