@@ -54,7 +54,6 @@ def main(argv: list[str] | None = None) -> int:
     from wiros.ros.runtime import run_node
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
     from nav_msgs.msg import Odometry, Path
-    from rclpy.duration import Duration
     from rclpy.node import Node
     from rf_msgs.msg import BearingEstimate
     from visualization_msgs.msg import Marker, MarkerArray
@@ -103,15 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                                    f"bearings {topics}")
 
         def shutdown(self) -> None:
-            """At the end: converge the graph (a few more iSAM2 iterations, as `wiros slam` does before writing),
-            publish the final path and map, and log what the back end did with its inputs (counts by reason)."""
-            try:
-                self.be.flush()
-                self.publish_map(self.get_clock().now().to_msg())
-                for pub in (self.pub_path, self.pub_markers):
-                    pub.wait_for_all_acked(Duration(seconds=1.0))
-            except Exception as exc:  # noqa: BLE001 - shutting down: report, never raise
-                self.get_logger().warning(f"final map not published: {exc}")
+            """Log what the back end did with its inputs (counts by reason) once, at the end. (Publishing a final,
+            converged map here is not possible: by now SIGINT has invalidated the context.)"""
             self.get_logger().info("slam stats: " + ", ".join(f"{k} {v}" for k, v in self.be.stats.items()))
 
         def on_bearing(self, msg: Any) -> None:
