@@ -47,8 +47,9 @@ def test_online_track_matches_truth_and_drops_repeats():
 
 @pytest.mark.parametrize("mode", ["track", "snapshot"])
 def test_online_survives_a_gap_in_the_bearings(mode):
-    """A pause longer than the window (a stalled bearing node, a router reboot) empties the buffer for the keyframes
-    inside the gap; the live demo's localizer once crashed there (IndexError in gather_windows)."""
+    """A pause longer than the window (a stalled bearing node, a router reboot, the robot's radio on another channel)
+    empties the buffer for the keyframes inside the gap; the live demo's localizer once crashed there (IndexError in
+    gather_windows)."""
     aps, b, truth_at, _, _ = _scenario(0)
     loc = OnlineLocalizer(aps, mode, LocalizerConfig())
     outs = []
@@ -58,8 +59,13 @@ def test_online_survives_a_gap_in_the_bearings(mode):
         loc.add(float(t), aps[a].rx_id, float(aoa), float(s), seq=i)
         outs += loc.advance()
     t = np.array([o.t for o in outs])
-    assert (t < 10.0).any() and (t > 25.0).any()      # fixes before and after the gap ...
-    assert not ((t > 10.0 + LocalizerConfig().window_s + 1.0) & (t < 25.0)).any()   # ... none made up inside it
+    sigma = np.array([math.sqrt(o.cov[0, 0]) for o in outs])
+    assert (t < 10.0).any() and (t > 25.0).any()      # fixes before and after the gap
+    inside = (t > 10.0 + LocalizerConfig().window_s + 1.0) & (t < 25.0)
+    if mode == "snapshot":
+        assert not inside.any()                       # no held bearing is that old: no fix is made up
+    else:                                             # the track coasts on its motion prior, honestly less sure
+        assert inside.any() and sigma[inside].max() > 2 * sigma[t < 10.0][-1]
     late = t > 30.0
     assert np.median(np.linalg.norm(np.array([o.xy for o in outs])[late] - truth_at(t[late]), axis=1)) < 1.0
 

@@ -17,9 +17,9 @@ so they are never marginalised). The reported fix of keyframe ``k`` is its smoot
 Outlier gating: a bearing whose residual against the predicted position exceeds ``gate_sigmas`` times its predicted
 spread is not added (counted in ``n_gated``). Lost rule (kidnap detection): when the inlier fraction over the last
 ``lost_window_s`` drops below ``lost_inlier_fraction`` (robust residuals blew up), or a snapshot fix computed from the
-same bearings disagrees by more than ``lost_jump_m`` for ``lost_window_s``, or no bearing at all arrived for
-``lost_window_s`` (a stalled stream: coasting on the motion prior is not tracking), the track is declared lost and
-re-started from the next snapshot fix. The AP yaw estimates survive a re-start (they describe the APs, not the robot).
+same bearings disagrees by more than ``lost_jump_m`` for ``lost_window_s``, the track is declared lost and re-started
+from the next snapshot fix. Through a gap in the bearings the track coasts on the motion prior and its covariance
+grows with it. The AP yaw estimates survive a re-start (they describe the APs, not the robot).
 """
 
 from __future__ import annotations
@@ -75,7 +75,6 @@ class TrackLocalizer:
         self.aps, self.cfg = aps, cfg
         self.k = -1
         self.t_last: float | None = None
-        self.t_reset = -math.inf              # time of the last (re-)initialisation
         self.xy: np.ndarray | None = None
         self.cov: np.ndarray | None = None
         self.lost = True
@@ -133,7 +132,6 @@ class TrackLocalizer:
             keys.append(V(self.k))
         self._update(graph, values, keys, t)
         self.t_last, self.lost = t, False
-        self.t_reset = t
         self.events.clear()
         self.disagree_since = None
 
@@ -245,9 +243,6 @@ class TrackLocalizer:
 
     def _check_lost(self, t: float, snapshot_xy: np.ndarray | None) -> None:
         cfg = self.cfg
-        if not self.events and t - self.t_reset >= cfg.lost_window_s:
-            self._declare_lost(t)                 # no bearing at all for lost_window_s: coasting is not tracking
-            return
         if len(self.events) >= 8:
             frac = sum(1 for _, ok in self.events if ok) / len(self.events)
             if frac < cfg.lost_inlier_fraction:
