@@ -8,7 +8,8 @@ Only datagrams whose source address is one of the configured router addresses ar
 counted as ``foreign_source``. Decode errors are counted by their ``reason``; nothing raised by bad input leaves
 :meth:`read`. When one wake-up drains a backlog of at least ``BATCH_MIN`` datagrams they are decoded together by
 :func:`~wiros.csi.nexmon.decode_batch` (same validation and drop reasons, ~2-5x less CPU per datagram), so a
-loaded node spends less per datagram exactly when it matters. A frame's stamp is the kernel receive time (``SO_TIMESTAMPNS``) of its first datagram.
+loaded node spends less per datagram exactly when it matters. A frame's stamp is the kernel receive time
+(``SO_TIMESTAMPNS``) of its first datagram.
 """
 
 from __future__ import annotations
@@ -22,10 +23,10 @@ import time
 from collections import Counter
 from typing import Callable, Iterable
 
-from wiros.csi.errors import DecodeError
-from wiros.csi.frames import Frame, FrameAssembler
 import numpy as np
 
+from wiros.csi.errors import DecodeError
+from wiros.csi.frames import Frame, FrameAssembler
 from wiros.csi.nexmon import NEXMON_UDP_PORT, Datagram, decode_batch, decode_datagram
 from wiros.errors import ParameterError
 
