@@ -62,6 +62,20 @@ def _run_env(tmp_path: Path, source: str, password: str) -> tuple[dict, dict]:
     return env, extra
 
 
+def _start_node(virtual_router_factory, ros_processes, tmp_path: Path, source: str, password: str, ns: str):
+    """A paramiko virtual router whose password is SECRET (on its own CLI only) and a csi_node in namespace ``ns``
+    given ``password`` through ``source``; returns the node's process once it listens."""
+    port = free_udp_port()
+    (router,) = virtual_router_factory(1, ssh="paramiko", udp_dest=("127.0.0.1", port),
+                                       extra=["--ssh-password", SECRET])
+    env, extra = _run_env(tmp_path, source, password)
+    params = node_params(tmp_path, router, port, **extra)
+    proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "-r", f"__ns:={ns}", "--params-file",
+                          str(params)], env)
+    wait_for_line(proc, "listening on UDP", timeout_s=30)
+    return proc
+
+
 def _assert_nowhere(secret: str, texts: dict[str, bytes | str]) -> None:
     for where, text in texts.items():
         data = text.encode() if isinstance(text, str) else text
@@ -70,15 +84,8 @@ def _assert_nowhere(secret: str, texts: dict[str, bytes | str]) -> None:
 
 @pytest.mark.parametrize("source", ["env", "file"])
 def test_password_not_in_logs_ps_or_cmdline(source, virtual_router_factory, ros_processes, tmp_path):
-    port = free_udp_port()
-    (router,) = virtual_router_factory(1, ssh="paramiko", udp_dest=("127.0.0.1", port),
-                                       extra=["--ssh-password", SECRET])   # the test router's own CLI only
-    env, extra = _run_env(tmp_path, source, SECRET)
-    params = node_params(tmp_path, router, port, **extra)
     ns = f"/pw{source}"
-    proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "-r", f"__ns:={ns}", "--params-file",
-                          str(params)], env)
-    wait_for_line(proc, "listening on UDP", timeout_s=30)
+    proc = _start_node(virtual_router_factory, ros_processes, tmp_path, source, SECRET, ns)
     with ros_test_node(f"secrets_{source}") as node:
         t = Topics(node, ns)
         t.wait_csi(lambda m: m.chan == 42, n=2)                  # the password really authenticated
@@ -105,15 +112,8 @@ def test_password_not_in_logs_ps_or_cmdline(source, virtual_router_factory, ros_
 @pytest.mark.parametrize("source", ["env", "file"])
 def test_wrong_password_error_does_not_show_either_password(source, virtual_router_factory, ros_processes,
                                                             tmp_path):
-    port = free_udp_port()
-    (router,) = virtual_router_factory(1, ssh="paramiko", udp_dest=("127.0.0.1", port),
-                                       extra=["--ssh-password", SECRET])
-    env, extra = _run_env(tmp_path, source, WRONG)
-    params = node_params(tmp_path, router, port, **extra)
     ns = f"/pwbad{source}"
-    proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "-r", f"__ns:={ns}", "--params-file",
-                          str(params)], env)
-    wait_for_line(proc, "listening on UDP", timeout_s=30)
+    proc = _start_node(virtual_router_factory, ros_processes, tmp_path, source, WRONG, ns)
     with ros_test_node(f"secrets_bad_{source}") as node:
         t = Topics(node, ns)
         assert spin_until(node, lambda: any(s.state == "error" for s in t.status), 30), \

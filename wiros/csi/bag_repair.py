@@ -32,12 +32,9 @@ from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.metadata import dump_qos_v9
 
-from wiros.csi.bag import interruption, storage_files
+from wiros.csi.bag import (_MCAP_MAGIC, _SQLITE_MAGIC, _SQLITE_SIDE_FILES, _SUFFIX_STORAGE, interruption,
+                           storage_files)
 from wiros.csi.errors import CaptureError
-
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_SQLITE_MAGIC = b"SQLite format 3\x00"
-_STORAGE_BY_SUFFIX = {".mcap": "mcap", ".db3": "sqlite3"}
 
 # mcap opcodes (https://mcap.dev/spec)
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
@@ -374,7 +371,7 @@ def _repair_mcap(path: Path) -> RepairReport:
 
 
 def _side_files(path: Path) -> list[Path]:
-    return [p for side in ("-journal", "-wal") if (p := path.with_name(path.name + side)).is_file()
+    return [p for side in _SQLITE_SIDE_FILES if (p := path.with_name(path.name + side)).is_file()
             and p.stat().st_size > 0]
 
 
@@ -450,7 +447,7 @@ def _repair_db3(path: Path) -> RepairReport:
 
 
 def _repair_file(path: Path) -> RepairReport:
-    storage = _STORAGE_BY_SUFFIX.get(path.suffix)
+    storage = _SUFFIX_STORAGE.get(path.suffix)
     if storage == "mcap":
         return _repair_mcap(path)
     if storage == "sqlite3":
@@ -492,7 +489,7 @@ def _repair_directory(path: Path) -> RepairReport:
     found = storage_files(path)
     metadata = path / "metadata.yaml"
     if metadata.is_file() and all(interruption(p) is None for p in found):
-        return RepairReport(path, _STORAGE_BY_SUFFIX[found[0].suffix] if found else "rosbag2",
+        return RepairReport(path, _SUFFIX_STORAGE[found[0].suffix] if found else "rosbag2",
                             _readable_messages(path))
     if len(found) != 1:
         listing = ", ".join(sorted(p.name for p in path.iterdir())) or "nothing"

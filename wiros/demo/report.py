@@ -81,6 +81,17 @@ def _offline_errors(cfg, sim, rec, epoch: float) -> tuple[dict[str, np.ndarray],
     return errs, failed
 
 
+def _track_errors(a: dict, key: str, rows, sim, robot: str, epoch: float) -> tuple[np.ndarray, np.ndarray]:
+    """Store a recorded track (rows t, x, y, yaw, ...) as ``a[key]`` (simulated time) and its position error
+    against the truth as ``a[key + "_err"]``; returns (t, error)."""
+    d = np.asarray(rows, float)
+    t = d[:, 0] - epoch
+    e = np.hypot(*(d[:, 1:3] - sim.trajectory(robot).pose_at(t)[:, :2]).T)
+    a[key] = np.column_stack([t, d[:, 1:4]])
+    a[key + "_err"] = np.column_stack([t, e])
+    return t, e
+
+
 def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir: Path, *, failure: str | None = None,
             wall_s: float = math.nan, children: list | None = None, recorder_error: str | None = None) -> dict:
     """Everything the report shows, from the run (see the module docstring)."""
@@ -119,12 +130,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
         a["missing"]["path"] = "no odometry was recorded on /odom"
     slam_topic = _topic(rec.poses, "slam", "pose")
     if slam_topic and len(rec.poses[slam_topic]):
-        s = np.array(rec.poses[slam_topic], float)
-        t = s[:, 0] - epoch
-        truth = sim.trajectory(robot).pose_at(t)
-        e = np.hypot(*(s[:, 1:3] - truth[:, :2]).T)
-        a["slam"] = np.column_stack([t, s[:, 1:4]])
-        a["slam_err"] = np.column_stack([t, e])
+        t, e = _track_errors(a, "slam", rec.poses[slam_topic], sim, robot, epoch)
         summary["slam_ate_pre_kidnap_m"] = _rmse(e[t < k_at])
         if (t >= k_at).any():
             summary["slam_ate_post_kidnap_m"] = _rmse(e[t >= k_at])
@@ -137,11 +143,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     # the optimised keyframe path of SLAM's last nav_msgs/Path: what the acceptance tests score (wiros_slam tests)
     path_topic = _topic(rec.paths, "slam")
     if path_topic and len(rec.paths[path_topic]):
-        P = np.asarray(rec.paths[path_topic], float)
-        t = P[:, 0] - epoch
-        e = np.hypot(*(P[:, 1:3] - sim.trajectory(robot).pose_at(t)[:, :2]).T)
-        a["slam_path"] = np.column_stack([t, P[:, 1:4]])
-        a["slam_path_err"] = np.column_stack([t, e])
+        t, e = _track_errors(a, "slam_path", rec.paths[path_topic], sim, robot, epoch)
         if (t < k_at).any():
             summary["slam_path_ate_pre_kidnap_m"] = _rmse(e[t < k_at])
         summary["slam_path_ate_all_m"] = _rmse(e)
@@ -156,11 +158,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     if plan.kidnap is None:
         a["missing"]["reloc"] = "this scenario has no kidnap"
     elif loc_topic and len(rec.poses[loc_topic]):
-        L = np.array(rec.poses[loc_topic], float)
-        t = L[:, 0] - epoch
-        e = np.hypot(*(L[:, 1:3] - sim.trajectory(robot).pose_at(t)[:, :2]).T)
-        a["loc"] = np.column_stack([t, L[:, 1:4]])
-        a["loc_err"] = np.column_stack([t, e])
+        t, e = _track_errors(a, "loc", rec.poses[loc_topic], sim, robot, epoch)
         after = t >= k_at
         t_ok = math.nan
         for i in np.flatnonzero(after & (e < RELOC_OK_M)):
