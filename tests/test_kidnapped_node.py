@@ -70,6 +70,45 @@ def test_online_survives_a_gap_in_the_bearings(mode):
     assert np.median(np.linalg.norm(np.array([o.xy for o in outs])[late] - truth_at(t[late]), axis=1)) < 1.0
 
 
+class _RefusesOnce:
+    """A gtsam smoother whose next update() raises as gtsam does on an ill-conditioned system (pybind methods cannot
+    be patched, so this wraps the real smoother)."""
+
+    def __init__(self, smoother, log: list) -> None:
+        self._s, self._log = smoother, log
+
+    def update(self, *args):
+        if not self._log:
+            self._log.append(True)
+            raise RuntimeError("Indeterminate linear system detected while working near variable x1")
+        return self._s.update(*args)
+
+    def __getattr__(self, name):
+        return getattr(self._s, name)
+
+
+def test_online_survives_a_smoother_that_refuses_an_update():
+    """gtsam throws IndeterminateSystemException (a RuntimeError) on an ill-conditioned update; an offline replay of
+    a 3 m/s demo run hit it and the exception escaped advance(). The track must restart from a snapshot instead."""
+    aps, b, truth_at, _, _ = _scenario(0)
+    loc = OnlineLocalizer(aps, "track", LocalizerConfig())
+    outs, refused = [], []
+    for i, (t, a, aoa, s) in enumerate(zip(b.t, b.ap_index, b.aoa_rad, b.sigma_rad)):
+        if t > 30.0:
+            break
+        loc.add(float(t), aps[a].rx_id, float(aoa), float(s), seq=i)
+        tr = loc.tracker
+        if t > 10.0 and not refused and tr is not None and not tr.lost:
+            tr.smoother = _RefusesOnce(tr.smoother, refused)
+        outs += loc.advance()
+    assert refused and loc.tracker.n_solver_failures == 1 and len(loc.tracker.lost_times) >= 1
+    assert loc.status == "tracking"
+    t = np.array([o.t for o in outs])
+    late = t > 15.0                                     # restarted from a snapshot and tracking again
+    assert late.sum() > 0.8 * 15.0 / LocalizerConfig().keyframe_s
+    assert np.median(np.linalg.norm(np.array([o.xy for o in outs])[late] - truth_at(t[late]), axis=1)) < 0.8
+
+
 def test_online_reports_lost_after_kidnap():
     aps, b, _, _, _ = _scenario(1)
     loc = OnlineLocalizer(aps, "track", LocalizerConfig())

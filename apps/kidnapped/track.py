@@ -81,6 +81,7 @@ class TrackLocalizer:
         self.events: deque = deque()          # (t, inlier: bool)
         self.disagree_since: float | None = None
         self.n_gated = self.n_used = 0
+        self.n_solver_failures = 0            # smoother updates gtsam refused (ill-conditioned): track restarted
         self.reinit_times: list[float] = []
         self.lost_times: list[float] = []
         self.kf: deque = deque()              # (t, k) of keyframes still inside the smoother window
@@ -130,7 +131,12 @@ class TrackLocalizer:
                                               gtsam.noiseModel.Isotropic.Sigma(2, max(cfg.speed_prior_m_s, 1e-3))))
             values.insert(V(self.k), np.zeros(2))
             keys.append(V(self.k))
-        self._update(graph, values, keys, t)
+        try:
+            self._update(graph, values, keys, t)
+        except RuntimeError:
+            self.n_solver_failures += 1
+            self.t_last, self.lost = t, True
+            return
         self.t_last, self.lost = t, False
         self.events.clear()
         self.disagree_since = None
@@ -176,7 +182,10 @@ class TrackLocalizer:
             t_k, k = self.kf[0]
         if k == self.k:
             return t_k, self.xy, self.cov
-        return t_k, np.asarray(self.est.atPoint2(X(k))), np.asarray(self.smoother.marginalCovariance(X(k)))
+        try:
+            return t_k, np.asarray(self.est.atPoint2(X(k))), np.asarray(self.smoother.marginalCovariance(X(k)))
+        except RuntimeError:
+            return t_k, self.xy, self.cov
 
     def add_keyframe(self, t: float, ap_index: np.ndarray, aoa_rad: np.ndarray, sigma_rad: np.ndarray,
                      snapshot_xy: np.ndarray | None, snapshot_sigma: float) -> None:
@@ -228,7 +237,13 @@ class TrackLocalizer:
             graph.add(ap_bearing_factor(A(int(a)), key, float(aoa), s_eff, robot="point",
                                         robust=cfg.robust if cfg.robust != "none" else None,
                                         robust_k=cfg.track_robust_k))
-        self._update(graph, values, keys, t)
+        try:
+            self._update(graph, values, keys, t)
+        except RuntimeError:        # gtsam's IndeterminateSystemException: drop the track, restart from a snapshot
+            self.n_solver_failures += 1
+            self.t_last = t
+            self._declare_lost(t)
+            return
         for i in range(len(self.aps)):
             self.ap_yaw[i] = self.est.atPose2(A(i)).theta()
         self.t_last = t
