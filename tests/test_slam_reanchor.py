@@ -128,3 +128,25 @@ def test_bearings_are_held_off_while_a_jump_is_pending():
     # dropped: the bearings from the first far fix to the re-anchor (~2 s at 10 Hz), nothing before the kidnap
     assert 10 <= be.stats["dropped_suspect"] <= 40, be.stats
     assert be.stats["robot_side"] + be.stats["dropped_suspect"] + be.stats["dropped_before_odom"] <= 200
+
+
+def test_bearings_held_for_a_false_alarm_are_used_not_lost():
+    """Far fixes that stop before ``reanchor_hold_s`` (the localizer jumped, the robot did not) end the hold-off
+    without a re-anchor: the bearings held meanwhile go into the map like the others (they used to be dropped)."""
+    from types import SimpleNamespace
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None,
+                     SlamConfig(bearing_min_interval_s=0.0))
+    n_bearings = 0
+    for i, ti in enumerate(np.arange(0.0, 20.0, 0.1)):
+        be.add_odometry(float(ti), float(ti), 0.0, 0.0)
+        be.add_bearing(SimpleNamespace(t=float(ti), rx_id="robot", txmac="02:00:00:00:01:01", rssi_dbm=-50.0,
+                                       aoa_rad=0.3, sigma_aoa_rad=0.05))
+        n_bearings += 1
+        if i % 2 == 0 and ti > 1.0:
+            tf = ti - 1.0
+            far = 8.0 <= tf < 9.0                       # 1 s of fixes 20 m off, then agreeing ones again
+            xy = np.array([tf + (20.0 if far else 0.0), 0.0])
+            be.offer_fix(float(tf), xy, np.eye(2) * 0.25, "tracking")
+    be.flush()
+    assert be.stats["reanchors"] == 0 and be.stats["dropped_suspect"] == 0, be.stats
+    assert be.stats["robot_side"] == n_bearings, be.stats

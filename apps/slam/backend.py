@@ -297,7 +297,9 @@ class SlamBackend:
         ``reanchor_min_ap_dist_m`` of an AP (mapped estimate or known position): bearings to an AP the robot is next
         to constrain almost nothing, and AoA fixes there collapse onto the AP. Fixes that agree with the SLAM pose are
         ignored. From the first fix that jumps away until a re-anchor or an agreeing fix (at most ``5·hold + 5`` s),
-        bearings are dropped (``stats["dropped_suspect"]``): they would attach to possibly kidnapped poses. When fixes stay more than ``reanchor_jump_m`` away for
+        bearings are held back: they may belong to kidnapped poses. If no re-anchor follows they are used as usual;
+        if one does, those before the new segment are dropped (``stats["dropped_suspect"]``). When fixes stay more
+        than ``reanchor_jump_m`` away for
         ``reanchor_hold_s`` and agree among themselves (after a rigid fit to the odometry, within
         ``reanchor_max_spread_m``), the robot was moved without its odometry seeing it: the next keyframe starts a new
         segment with a prior at the fitted pose (yaw from the fit; unconstrained when the robot barely moved) and no
@@ -343,6 +345,10 @@ class SlamBackend:
         # the map->odom transform of the new segment; the next keyframe is anchored at it
         self._anchor = (self._odom_t[-1], gtsam.Pose2(float(shift[0]), float(shift[1]), rot),
                         np.array([s_xy, s_xy, s_yaw]))
+        # held bearings from the first far fix up to the new segment's start would attach to kidnapped poses
+        keep = [e for e in self._pending if not self._suspect_since <= e[0] < self._anchor[0]]
+        self.stats["dropped_suspect"] += len(self._pending) - len(keep)
+        self._pending = keep
         self._fixes.clear()
         self._suspect_since = None
         self.stats["reanchors"] += 1
@@ -472,11 +478,9 @@ class SlamBackend:
             self._suspect_since = None          # no re-anchor came of it: use bearings again
         n = 0
         while n < len(self._pending) and self._pending[n][0] <= t_last:
-            b = self._pending[n][2]
-            if self._suspect_since is not None and b.t >= self._suspect_since:
-                self.stats["dropped_suspect"] += 1      # the pose it would attach to may be a kidnapped one
-            else:
-                self._use_bearing(b)
+            if self._suspect_since is not None and self._pending[n][0] >= self._suspect_since:
+                break                   # held (time-ordered) until the suspicion is resolved either way
+            self._use_bearing(self._pending[n][2])
             n += 1
         if n:
             del self._pending[:n]
