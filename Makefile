@@ -51,7 +51,7 @@ sshd:
 test: setup
 	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
 
-# The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/office/report.html.
+# The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/slam/report.html.
 # DEMO_ARGS, e.g. `make demo DEMO_ARGS="--quick"` or `DEMO_ARGS="kidnapped --duration 30"`.
 DEMO_ARGS ?=
 demo: setup

@@ -33,7 +33,7 @@ def test_kidnap_teleports_truth_but_not_odometry(tmp_path):
     jump = np.hypot(*(truth[2, :2] - truth[0, :2]))
     assert jump > 20.0                                                  # teleported far away
     odom = sim.odometry("robot").pose_at(np.array([9.9, 10.5]))
-    assert np.hypot(*(odom[1, :2] - odom[0, :2])) < 1.0                 # odometry keeps driving ~0.6 m
+    assert np.hypot(*(odom[1, :2] - odom[0, :2])) < 1.5                 # odometry keeps driving ~1.2 m (2 m/s)
     # the AP routers see the robot at its teleported position
     g = sim.ground_truth("ap1", "robot", 10.5)
     assert np.allclose(g.tx_pose[:2], truth[2, :2], atol=0.05)
@@ -44,6 +44,20 @@ def test_derived_scene_keeps_the_load_small():
     sc = derive_scene(cfg, 3)
     assert len(sc["aps"]) == 3 and all(a["bw_mhz"] == 20 and a["rate_hz"] == cfg.ap_rate_hz for a in sc["aps"])
     assert sc["robots"][0]["rate_hz"] == cfg.robot_rate_hz and sc["impairments"]["chain_offsets"] is False
+    # the demo drives the scene's loop faster than the scene does; the rest of the trajectory is the scene's
+    from wiros.demo.scenario import shipped_scene_path
+    import yaml
+    shipped = yaml.safe_load(shipped_scene_path("slam").read_text())["robots"][0]["trajectory"]
+    assert cfg.robot_speed_mps == 2.0 and shipped["speed_mps"] == 1.0
+    assert sc["robots"][0]["trajectory"] == {**shipped, "speed_mps": 2.0}
+
+
+def test_robot_speed_is_validated(tmp_path):
+    from wiros.errors import WirosError
+    bad = tmp_path / "demo_x.yaml"
+    bad.write_text("scene: slam\nrobot_speed_mps: -1.0\n")
+    with pytest.raises(WirosError, match=r"demo_x.yaml: robot_speed_mps must be in \(0, 10\]"):
+        DemoConfig.load("x", bad)
 
 
 def test_bad_demo_config_names_the_file(tmp_path):
@@ -77,7 +91,7 @@ def test_quick_demo_end_to_end(tmp_path):
     r = subprocess.run([WIROS, "demo", "--quick", "--out", str(out), "--no-progress"], capture_output=True,
                        text=True, timeout=360)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    d = out / "office"
+    d = out / "slam"
     html = (d / "report.html").read_text()
     from wiros.demo.report import SECTIONS
     for sec in SECTIONS:
@@ -97,7 +111,8 @@ def test_quick_demo_end_to_end(tmp_path):
     assert "SLAM ATE" in r.stdout and "no process left behind" in r.stdout
     checks = {c["criterion"]: c for c in s["acceptance"]}
     assert checks["CSI drops (excluding MAC-filtered)"]["verdict"] == ("pass" if s["csi_drops"] == 0 else "FAIL")
-    assert all(c["verdict"] in ("pass", "FAIL") or c["verdict"].startswith("n/a: ") for c in checks.values())
+    assert all(c["verdict"] in ("pass", "FAIL", "other scene: met", "other scene: not met")
+               or c["verdict"].startswith("n/a: ") for c in checks.values())
     assert "acceptance criteria" in r.stdout
     # nothing of the graph survives: no process mentions the run directory, every UDP/SSH port is free again
     assert _pids_with(str(d / "run")) == []
@@ -121,18 +136,31 @@ def test_acceptance_checks_follow_the_issue_thresholds():
     def verdicts(**summary):
         return {name: verdict for name, _, _, verdict in acceptance_checks({"summary": summary})}
 
-    good = verdicts(**{"bearing_median_err_deg[rx_svd (bearing_node, live)]": 2.2, "odometry_ate_pre_kidnap_m": 4.0,
-                       "slam_path_gain_pre_kidnap_x": 7.0, "ap_error_median_m": 0.4, "device_error_median_m": 0.45,
-                       "localizer_error_pre_kidnap_m": 0.7, "reloc_time_s": 5.0, "csi_drops": 0})
-    assert set(good.values()) == {"pass"} and len(good) == 7
-    bad = verdicts(**{"bearing_median_err_deg[rx_svd (bearing_node, live)]": 3.5, "odometry_ate_pre_kidnap_m": 4.0,
-                      "slam_path_gain_pre_kidnap_x": 5.0, "ap_error_median_m": 0.6, "device_error_median_m": 0.55,
-                      "localizer_error_pre_kidnap_m": 0.9, "reloc_time_s": math.nan, "csi_drops": 3})
-    assert all(v == "FAIL" for k, v in bad.items() if not k.startswith("re-localized")), bad
-    assert bad["re-localized after the kidnap (s)"].startswith("n/a: never")
+    aoa, gain, ap, dev, loc, rel, drops = ("median AoA error, live bearing nodes (deg)",
+                                           "odometry / SLAM ATE before the kidnap, optimised path (x)",
+                                           "AP position error, median (m)", "IoT device error, median (m)",
+                                           "localizer error before the kidnap, median (m)",
+                                           "re-localized after the kidnap (s)", "CSI drops (excluding MAC-filtered)")
+    good = {"bearing_median_err_deg[rx_svd (bearing_node, live)]": 2.2, "odometry_ate_pre_kidnap_m": 4.0,
+            "slam_path_gain_pre_kidnap_x": 7.0, "ap_error_median_m": 0.4, "device_error_median_m": 0.45,
+            "localizer_error_pre_kidnap_m": 0.7, "reloc_time_s": 5.0, "csi_drops": 0}
+    bad = {"bearing_median_err_deg[rx_svd (bearing_node, live)]": 3.5, "odometry_ate_pre_kidnap_m": 4.0,
+           "slam_path_gain_pre_kidnap_x": 5.0, "ap_error_median_m": 0.6, "device_error_median_m": 0.55,
+           "localizer_error_pre_kidnap_m": 0.9, "reloc_time_s": math.nan, "csi_drops": 3}
+    # on the slam scene its own criteria decide; those set on other scenes (or on the real data) are for reference
+    v = verdicts(scene="slam", **good)
+    assert len(v) == 7 and v[gain] == v[ap] == v[rel] == v[drops] == "pass", v
+    assert v[aoa] == v[dev] == v[loc] == "other scene: met", v
+    v = verdicts(scene="slam", **bad)
+    assert v[gain] == v[ap] == v[drops] == "FAIL" and v[rel].startswith("n/a: never"), v
+    assert v[aoa] == v[dev] == v[loc] == "other scene: not met", v
+    # each scene's own criterion applies there
+    assert verdicts(scene="iot", **bad)[dev] == "FAIL" and verdicts(scene="iot", **good)[dev] == "pass"
+    assert verdicts(scene="calibration", **bad)[aoa] == "FAIL" and verdicts(scene="iot", **bad)[gain] == \
+        "other scene: not met"
     # too short a drive to show the ATE gain: not a pass, not a failure; a gain that is met anyway passes
-    short = verdicts(odometry_ate_pre_kidnap_m=0.3, slam_path_gain_pre_kidnap_x=1.2, csi_drops=0)
-    gain = next(v for k, v in short.items() if k.startswith("odometry / SLAM"))
-    assert gain.startswith("n/a: odometry drifted only 0.30 m") and "wiros demo slam" in gain
-    assert verdicts(odometry_ate_pre_kidnap_m=0.3, slam_ate_pre_kidnap_m=0.04, slam_gain_pre_kidnap_x=7.5,
-                    csi_drops=0)["odometry / SLAM ATE before the kidnap, online poses (x)"] == "pass"
+    short = verdicts(scene="slam", odometry_ate_pre_kidnap_m=0.3, slam_path_gain_pre_kidnap_x=1.2, csi_drops=0)
+    assert short[gain].startswith("n/a: odometry drifted only 0.30 m") and "wiros demo slam" in short[gain]
+    assert verdicts(scene="slam", odometry_ate_pre_kidnap_m=0.3, slam_ate_pre_kidnap_m=0.04,
+                    slam_gain_pre_kidnap_x=7.5, csi_drops=0)["odometry / SLAM ATE before the kidnap, online poses (x)"] \
+        == "pass"

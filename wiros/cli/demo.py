@@ -2,7 +2,7 @@
 
 Starts one virtual router per AP and one on the robot (real sshd when possible, else paramiko), a CSI node per
 router, the bearing nodes, the SLAM back end, the kidnapped localizer and the IoT mapper as separate processes under
-the :mod:`wiros.launch` supervisor, records their topics, kidnaps the robot half way, stops everything cleanly and
+the :mod:`wiros.launch` supervisor, records their topics, kidnaps the robot (after the loop has closed), stops everything cleanly and
 writes ``OUT/SCENARIO/report.html``. See docs/demo.md.
 """
 
@@ -14,9 +14,10 @@ import argparse
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("demo", help="run the live end-to-end demo on loopback and write a report",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("scenario", nargs="?", default="office",
-                   help="demo scenario (default: office, a 64 m loop in a minute; slam: the 194 m loop, 300 s)")
-    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's, 60 for office)")
+    p.add_argument("scenario", nargs="?", default="slam",
+                   help="demo scenario (default: slam, the 194 m loop of the SLAM acceptance scene, 120 s; "
+                        "office: a 64 m loop in 60 s)")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's, 120 for slam)")
     p.add_argument("--out", default="out", help="output directory (default: out)")
     p.add_argument("--quick", action="store_true", help="a few seconds of simulated time and fewer APs")
     p.add_argument("--config", help="demo config YAML (default: wiros/config/demo_SCENARIO.yaml)")

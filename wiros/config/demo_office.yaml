@@ -1,6 +1,7 @@
-# `wiros demo` / `wiros demo office` (the default scenario): the office floor of wiros/sim/scenes/demo_office.yaml
-# (a 64 m corridor loop, six APs 3.5-4.5 m from it, three IoT devices), run live as separate processes on loopback.
-# The robot drives one loop in the minute (1 m/s), so SLAM closes it. Keys map 1:1 onto wiros.demo.scenario.DemoConfig.
+# `wiros demo office`: a small office floor (wiros/sim/scenes/demo_office.yaml: a 64 m corridor loop, six APs
+# 3.5-4.5 m from it, three IoT devices), run live as separate processes on loopback; the default scenario is `slam`.
+# The robot drives one loop in the minute (1 m/s), so SLAM closes it; odometry drifts too little there for the 6x
+# criterion, which the report marks n/a. Keys map 1:1 onto wiros.demo.scenario.DemoConfig.
 scene: demo_office           # shipped scene (or a scene YAML path)
 duration_s: 60.0             # simulated seconds (`--duration` overrides)
 quick_duration_s: 8.0        # with --quick

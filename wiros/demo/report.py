@@ -107,7 +107,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     a: dict[str, Any] = {"cfg": cfg, "plan": plan, "scene": scene, "sim": sim, "missing": {}, "failure": failure,
                          "recorder_error": recorder_error, "duration_s": duration_s, "wall_s": wall_s}
     a["missing_nodes"] = dict(plan.missing)
-    summary: dict[str, Any] = {"scenario": cfg.scenario, "duration_sim_s": duration_s, "wall_s": round(wall_s, 1),
+    summary: dict[str, Any] = {"scenario": cfg.scenario, "scene": cfg.scene, "duration_sim_s": duration_s, "wall_s": round(wall_s, 1),
                                "ssh": plan.ssh, "failure": failure}
     epoch = epoch if epoch is not None else math.nan
     a["epoch"] = epoch
@@ -275,21 +275,30 @@ TRACK_ERROR_MAX_M = 0.8         # localizer track mode, median (criterion set on
 
 def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
     """(criterion, threshold, this run, verdict) for each acceptance number of the bearing and app issues that this
-    run can measure. Verdict: ``pass``, ``FAIL`` or ``n/a: why`` (the run cannot show it, e.g. too short a path)."""
+    run can measure.
+
+    Each criterion was set on one scene (or on the real WiROS data). On that scene the verdict is ``pass`` or
+    ``FAIL``, or ``n/a: why`` when the run cannot show it (e.g. too short a path). Criteria set elsewhere are not
+    this scene's to meet (a 30 m corridor link is not the calibration scene's 5 m open space): their verdict is
+    ``other scene: met`` or ``other scene: not met``, shown for reference. Criteria of the demo itself (re-localized,
+    no CSI drops) apply on every scene."""
     s = a["summary"]
+    scene = s.get("scene")
     rows: list[tuple[str, str, str, str]] = []
 
-    def add(name: str, threshold: str, value: Any, ok: bool | None, why: str = "") -> None:
+    def add(name: str, threshold: str, value: Any, ok: bool | None, why: str = "", set_on: str | None = None) -> None:
         if value is None or (isinstance(value, float) and not math.isfinite(value)):
             rows.append((name, threshold, "not measured", f"n/a: {why or 'no data'}"))
+        elif set_on is not None and set_on != scene:
+            rows.append((name, threshold, _fmt(value), "other scene: met" if ok else "other scene: not met"))
         else:
             rows.append((name, threshold, _fmt(value), "pass" if ok else (f"n/a: {why}" if ok is None else "FAIL")))
 
     live = [k for k in s if k.startswith("bearing_median_err_deg[") and "live" in k]
     if live:
         v = s[live[0]]
-        add("median AoA error, live bearing nodes (deg)", f"<= {AOA_ERROR_MAX_DEG:g} (#5: calibrated, held-out poses)", v,
-            isinstance(v, float) and v <= AOA_ERROR_MAX_DEG)
+        add("median AoA error, live bearing nodes (deg)", f"<= {AOA_ERROR_MAX_DEG:g} (#5, calibration scene: "
+            "calibrated, held-out poses)", v, isinstance(v, float) and v <= AOA_ERROR_MAX_DEG, set_on="calibration")
     odom = s.get("odometry_ate_pre_kidnap_m")
     gain = s.get("slam_path_gain_pre_kidnap_x", s.get("slam_gain_pre_kidnap_x"))
     if gain is not None:
@@ -298,22 +307,23 @@ def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
         add(f"odometry / SLAM ATE before the kidnap, {which} (x)", f">= {ATE_GAIN_MIN_X:g} once odometry "
             f"drifts > {ATE_GAIN_MIN_ODOM_M:g} m (#6, slam scene)", gain, None if short and gain < ATE_GAIN_MIN_X else
             gain >= ATE_GAIN_MIN_X, f"odometry drifted only {odom:.2f} m (RMS) before the kidnap; the criterion "
-            f"needs > {ATE_GAIN_MIN_ODOM_M:g} m: run `wiros demo slam` (a 194 m loop)" if short else "")
+            f"needs > {ATE_GAIN_MIN_ODOM_M:g} m: run `wiros demo slam` (a 194 m loop)" if short else "",
+            set_on="slam")
     if "ap_error_median_m" in s:
         add("AP position error, median (m)", f"<= {AP_ERROR_MAX_M:g} (#6, slam scene)", s["ap_error_median_m"],
-            s["ap_error_median_m"] <= AP_ERROR_MAX_M)
+            s["ap_error_median_m"] <= AP_ERROR_MAX_M, set_on="slam")
     if "device_error_median_m" in s:
         add("IoT device error, median (m)", f"<= {DEVICE_ERROR_MAX_M:g} (#6, iot scene)", s["device_error_median_m"],
-            s["device_error_median_m"] <= DEVICE_ERROR_MAX_M)
+            s["device_error_median_m"] <= DEVICE_ERROR_MAX_M, set_on="iot")
     if "localizer_error_pre_kidnap_m" in s:
         v = s["localizer_error_pre_kidnap_m"]
-        add("localizer error before the kidnap, median (m)", f"<= {TRACK_ERROR_MAX_M:g} (#6, track mode, real data)", v,
-            math.isfinite(v) and v <= TRACK_ERROR_MAX_M)
+        add("localizer error before the kidnap, median (m)", f"<= {TRACK_ERROR_MAX_M:g} (#6, track mode, real WiROS "
+            "data)", v, math.isfinite(v) and v <= TRACK_ERROR_MAX_M, set_on="real WiROS data")
     if "reloc_time_s" in s:
         v = s["reloc_time_s"]
-        add("re-localized after the kidnap (s)", f"within the run, error < {RELOC_OK_M:g} m for {RELOC_HOLD_S:g} s",
-            v, math.isfinite(v), "never re-localized")
-    add("CSI drops (excluding MAC-filtered)", "0", s.get("csi_drops"), s.get("csi_drops") == 0)
+        add("re-localized after the kidnap (s)", f"within the run, error < {RELOC_OK_M:g} m for {RELOC_HOLD_S:g} s "
+            "(#7, every scene)", v, math.isfinite(v), "never re-localized")
+    add("CSI drops (excluding MAC-filtered)", "0 (#7, every scene)", s.get("csi_drops"), s.get("csi_drops") == 0)
     return rows
 
 
@@ -489,7 +499,8 @@ def print_summary(a: dict) -> None:
     checks = a.get("acceptance", [])
     if checks:
         w = max(len(c[0]) for c in checks)
-        print("acceptance criteria of the bearing and app issues on this run:")
+        print(f"acceptance criteria of the bearing and app issues on this run (scene {a['summary'].get('scene')}; "
+              "'other scene': set on another scene, for reference):")
         for name, threshold, value, verdict in checks:
             print(f"  {name:<{w}}  {value:>8}  ({threshold})  {verdict}")
 
@@ -516,7 +527,9 @@ def write_report(a: dict, out_dir: Path) -> Path:
 
     if a.get("acceptance"):
         parts.append('<h2 id="acceptance">Acceptance criteria on this run</h2><p>The numbers the bearing and app '
-                     'issues accept, measured on this run (n/a: this run cannot show it, and why).</p><table><tr>'
+                     'issues accept, measured on this run. Each was set on one scene: there it passes or fails (n/a: this '
+                     'run cannot show it, and why); a criterion set on another scene is shown for reference '
+                     '(<i>other scene</i>), and the demo\'s own criteria hold on every scene.</p><table><tr>'
                      '<th>criterion</th><th>accepted</th><th>this run</th><th>verdict</th></tr>' + "".join(
                          f"<tr><td>{e(n)}</td><td>{e(t)}</td><td>{e(v)}</td><td>{e(d)}</td></tr>"
                          for n, t, v, d in a["acceptance"]) + "</table>")

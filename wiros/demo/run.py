@@ -25,7 +25,7 @@ class DemoResult:
     failure: str | None
 
 
-def run_demo(scenario: str = "office", *, duration_s: float | None = None, out: str | Path = "out",
+def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: str | Path = "out",
              quick: bool = False, config_path: str | Path | None = None, progress: bool = True,
              verbose: bool = False) -> DemoResult:
     """Run the demo of ``scenario``; returns where the report is and the summary numbers."""

@@ -53,6 +53,7 @@ class DemoConfig:
     ap_rate_hz: float = 10.0
     device_rate_hz: float = 5.0
     nss_mask: int = 1
+    robot_speed_mps: float | None = None   # None = the scene's; else every robot's trajectory speed
     max_aps: int = 0                 # 0 = all
     quick_max_aps: int = 3
     kidnap_at_frac: float | None = 0.5
@@ -104,6 +105,8 @@ class DemoConfig:
         for name in ("robot_rate_hz", "ap_rate_hz", "device_rate_hz"):
             if not 0 < getattr(self, name) <= 100:
                 raise ParameterError(f"{self.source}: {name} must be in (0, 100]")
+        if self.robot_speed_mps is not None and not 0 < self.robot_speed_mps <= 10:
+            raise ParameterError(f"{self.source}: robot_speed_mps must be in (0, 10] or null")
         if not 1 <= self.nss_mask <= 15:
             raise ParameterError(f"{self.source}: nss_mask must be in 1..15")
         if self.kidnap_at_frac is not None and not 0 < self.kidnap_at_frac < 1:
@@ -128,7 +131,7 @@ def shipped_scene_path(name: str) -> Path:
 
 
 def derive_scene(cfg: DemoConfig, max_aps: int = 0) -> dict[str, Any]:
-    """The shipped scene with the demo's bandwidth, frame rates and impairments (a YAML-able mapping)."""
+    """The shipped scene with the demo's bandwidth, frame rates, robot speed and impairments (a YAML-able mapping)."""
     data = yaml.safe_load(shipped_scene_path(cfg.scene).read_text())
     data["name"] = f"{data.get('name', cfg.scene)}-demo"
     data.setdefault("defaults", {})["bw_mhz"] = cfg.bw_mhz
@@ -143,6 +146,8 @@ def derive_scene(cfg: DemoConfig, max_aps: int = 0) -> dict[str, Any]:
     for j, r in enumerate(data.get("robots") or []):
         r["bw_mhz"] = cfg.bw_mhz
         r["rate_hz"] = cfg.robot_rate_hz
+        if cfg.robot_speed_mps is not None and isinstance(r.get("trajectory"), dict):
+            r["trajectory"] = {**r["trajectory"], "speed_mps": cfg.robot_speed_mps}
         r.setdefault("rx_id", f"127.0.0.{j + 2}")
     data["devices"] = [*(data.get("devices") or []), *(dict(d) for d in cfg.devices)]
     for d in data["devices"]:
