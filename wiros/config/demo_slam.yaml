@@ -38,10 +38,13 @@ csi_params: {}
 robot_csi_params: {channel: 36, scan_period_s: 5.0, scan_settle_s: 1, auto_switch: true, switch_min_dwell_s: 4.0,
                    switch_margin_db: 3.0, switch_lock_mac: false}   # no MAC lock: the IoT devices stay audible
 # SLAM (wiros/config/slam_node.yaml; dotted section.key): the bearing nodes' sigmas include the 20 MHz multipath
-# floor (6.2 deg, wiros.bearing.pipeline.MULTIPATH_FLOOR_DEG, fitted on this scene among others): no extra scale;
-# APs enter the map only with robot-side bearings (AP-side-only inits on 30 m of straight corridor came out 9-32 m
-# off with sub-metre claimed sigma); the kidnap jumps ~40 m, the localizer's fixes scatter ~4 m: re-anchor on 8 m
-slam_params: {slam.bearing_sigma_scale: 1.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
+# floor (6.2 deg, wiros.bearing.pipeline.MULTIPATH_FLOOR_DEG, fitted per bearing on this scene among others); their
+# errors persist along metres of corridor, longer than the 0.5 s (1 m) thinning, so SLAM scales the sigmas by 2
+# (offline replays of four runs: AP median 0.27-0.34 m and ATE 0.18-0.42 m at 2.0, against 0.39-0.52 m and
+# 0.48-0.79 m unscaled; 1.6 and 2.5 came out alike); APs enter the map only with robot-side bearings (AP-side-only
+# inits on 30 m of straight corridor came out 9-32 m off with sub-metre claimed sigma); the kidnap jumps ~40 m, the
+# localizer's fixes scatter ~2 m: re-anchor on 8 m
+slam_params: {slam.bearing_sigma_scale: 2.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
               slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 3.0}
 # localizer (wiros/config/localizer.yaml): its motion prior was fitted on the real data (a robot at ~0.3 m/s); this
 # robot drives at 2 m/s: random walk 2 m/sqrt(s), held bearings age at 2 m/s
