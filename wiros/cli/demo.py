@@ -2,8 +2,8 @@
 
 Starts one virtual router per AP and one on the robot (real sshd when possible, else paramiko), a CSI node per
 router, the bearing nodes, the SLAM back end, the kidnapped localizer and the IoT mapper as separate processes under
-the :mod:`wiros.launch` supervisor, records their topics, kidnaps the robot (after the loop has closed), stops everything cleanly and
-writes ``OUT/SCENARIO/report.html``. See docs/demo.md.
+the :mod:`wiros.launch` supervisor, records their topics, kidnaps the robot (after the loop has closed), stops
+everything cleanly and writes ``OUT/SCENARIO/report.html``. See docs/demo.md.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 # `wiros demo` / `wiros demo slam` (the default scenario): the 194 m office loop of wiros/sim/scenes/slam.yaml (the #6
 # SLAM acceptance scene), run live as separate processes on loopback. The robot drives the loop at 2 m/s (the
 # scene's 1 m/s would take 200 s; odometry drift is per metre, so one loop drifts the same ~7 m RMS), the loop closes
-# at t = 99 s and the kidnap comes just after: SLAM's criterion (ATE >= 6x smaller than odometry) is about a closed
+# at t = 98 s and the kidnap comes just after: SLAM's criterion (ATE >= 6x smaller than odometry) is about a closed
 # loop with > 3 m of drift. 3 m/s (90 s) was measured worse: fewer bearings per metre, AP median 0.52-0.84 m.
 # Keys map 1:1 onto wiros.demo.scenario.DemoConfig.
 scene: slam                  # shipped scene (or a scene YAML path)
@@ -43,7 +43,7 @@ robot_csi_params: {channel: 36, scan_period_s: 5.0, scan_settle_s: 1, auto_switc
 # (offline replays of four runs: AP median 0.27-0.34 m and ATE 0.18-0.42 m at 2.0, against 0.39-0.52 m and
 # 0.48-0.79 m unscaled; 1.6 and 2.5 came out alike); APs enter the map only with robot-side bearings (AP-side-only
 # inits on 30 m of straight corridor came out 9-32 m off with sub-metre claimed sigma); the kidnap jumps ~40 m, the
-# localizer's fixes scatter ~2 m: re-anchor on 8 m
+# localizer's fixes are ~1.4 m off (median): re-anchor on 8 m
 slam_params: {slam.bearing_sigma_scale: 2.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
               slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 3.0}
 # localizer (wiros/config/localizer.yaml): its motion prior was fitted on the real data (a robot at ~0.3 m/s); this

@@ -107,8 +107,8 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     a: dict[str, Any] = {"cfg": cfg, "plan": plan, "scene": scene, "sim": sim, "missing": {}, "failure": failure,
                          "recorder_error": recorder_error, "duration_s": duration_s, "wall_s": wall_s}
     a["missing_nodes"] = dict(plan.missing)
-    summary: dict[str, Any] = {"scenario": cfg.scenario, "scene": cfg.scene, "duration_sim_s": duration_s, "wall_s": round(wall_s, 1),
-                               "ssh": plan.ssh, "failure": failure}
+    summary: dict[str, Any] = {"scenario": cfg.scenario, "scene": cfg.scene, "duration_sim_s": duration_s,
+                               "wall_s": round(wall_s, 1), "ssh": plan.ssh, "failure": failure}
     epoch = epoch if epoch is not None else math.nan
     a["epoch"] = epoch
     k_at = plan.kidnap.at_s if plan.kidnap else math.inf
@@ -527,8 +527,8 @@ def write_report(a: dict, out_dir: Path) -> Path:
 
     if a.get("acceptance"):
         parts.append('<h2 id="acceptance">Acceptance criteria on this run</h2><p>The numbers the bearing and app '
-                     'issues accept, measured on this run. Each was set on one scene: there it passes or fails (n/a: this '
-                     'run cannot show it, and why); a criterion set on another scene is shown for reference '
+                     'issues accept, measured on this run. Each was set on one scene: there it passes or fails '
+                     '(n/a: this run cannot show it, and why); a criterion set on another scene is shown for reference '
                      '(<i>other scene</i>), and the demo\'s own criteria hold on every scene.</p><table><tr>'
                      '<th>criterion</th><th>accepted</th><th>this run</th><th>verdict</th></tr>' + "".join(
                          f"<tr><td>{e(n)}</td><td>{e(t)}</td><td>{e(v)}</td><td>{e(d)}</td></tr>"
