@@ -338,7 +338,7 @@ def _plot_floor(a: dict, path: Path) -> None:
 
     sc = a["scene"]
     seg = sc.segments()
-    fig, ax = plt.subplots(figsize=(9, 6.5))
+    fig, ax = plt.subplots(figsize=(11, 6.5))
     for p0, p1 in zip(seg.p0, seg.p1):
         ax.plot([p0[0], p1[0]], [p0[1], p1[1]], color="0.3", lw=1.5)
     for name, key, style in (("ground truth", "truth", dict(color="k", lw=1.2)),
@@ -377,13 +377,17 @@ def _plot_floor(a: dict, path: Path) -> None:
     ax.plot([], [], "^", color="tab:red", label="AP (truth)")
     if a.get("ap_est"):
         ax.plot([], [], "x", color="tab:blue", label="AP (SLAM) with 2-sigma circle")
+    if sc.devices:
+        ax.plot([], [], "s", mfc="none", color="tab:purple", label="device (truth)")
+    if a.get("devices"):
+        ax.plot([], [], "s", color="tab:purple", ms=4, label="transmitter (IoT mapper) with ellipse")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8)   # beside the map
     ax.set_title("robot path and AP map")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
