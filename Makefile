@@ -52,7 +52,7 @@ test: setup
 	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
 
 # The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/slam/report.html.
-# DEMO_ARGS, e.g. `make demo DEMO_ARGS="--quick"` or `DEMO_ARGS="kidnapped --duration 30"`.
+# DEMO_ARGS, e.g. `make demo DEMO_ARGS="--quick"` or `DEMO_ARGS="office --duration 30"` (scenarios: wiros/config/demo_*.yaml).
 DEMO_ARGS ?=
 demo: setup
 	$(VENV)/bin/wiros demo --out out $(DEMO_ARGS)

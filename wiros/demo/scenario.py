@@ -21,8 +21,6 @@ import yaml
 
 from wiros.errors import InputFileError, ParameterError
 
-SCENARIOS = ("office", "slam", "kidnapped", "iot", "enterprise", "calibration")
-
 
 @dataclass
 class KidnapSpec:
@@ -167,5 +165,5 @@ def apply_kidnap(sim: Any, spec: KidnapSpec) -> None:
     sim.teleport(spec.robot, spec.at_s, to_time_s=spec.at_s + spec.shift_s)
 
 
-__all__ = ["DemoConfig", "KidnapSpec", "SCENARIOS", "apply_kidnap", "available_demo_scenarios", "derive_scene",
+__all__ = ["DemoConfig", "KidnapSpec", "apply_kidnap", "available_demo_scenarios", "derive_scene",
            "shipped_scene_path"]
