@@ -161,6 +161,9 @@ def test_acceptance_checks_follow_the_issue_thresholds():
     # too short a drive to show the ATE gain: not a pass, not a failure; a gain that is met anyway passes
     short = verdicts(scene="slam", odometry_ate_pre_kidnap_m=0.3, slam_path_gain_pre_kidnap_x=1.2, csi_drops=0)
     assert short[gain].startswith("n/a: odometry drifted only 0.30 m") and "wiros demo slam" in short[gain]
+    # ... on any scene: a run that cannot show a criterion says why, wherever the criterion was set
+    office = verdicts(scene="demo_office", odometry_ate_pre_kidnap_m=0.3, slam_path_gain_pre_kidnap_x=1.2, csi_drops=0)
+    assert office[gain] == short[gain]
     online = verdicts(scene="slam", odometry_ate_pre_kidnap_m=0.3, slam_ate_pre_kidnap_m=0.04,
                       slam_gain_pre_kidnap_x=7.5, csi_drops=0)
     assert online["odometry / SLAM ATE before the kidnap, online poses (x)"] == "pass"

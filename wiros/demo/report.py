@@ -289,7 +289,7 @@ def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
     def add(name: str, threshold: str, value: Any, ok: bool | None, why: str = "", set_on: str | None = None) -> None:
         if value is None or (isinstance(value, float) and not math.isfinite(value)):
             rows.append((name, threshold, "not measured", f"n/a: {why or 'no data'}"))
-        elif set_on is not None and set_on != scene:
+        elif set_on is not None and set_on != scene and ok is not None:
             rows.append((name, threshold, _fmt(value), "other scene: met" if ok else "other scene: not met"))
         else:
             rows.append((name, threshold, _fmt(value), "pass" if ok else (f"n/a: {why}" if ok is None else "FAIL")))
