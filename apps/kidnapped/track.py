@@ -131,30 +131,36 @@ class TrackLocalizer:
                                               gtsam.noiseModel.Isotropic.Sigma(2, max(cfg.speed_prior_m_s, 1e-3))))
             values.insert(V(self.k), np.zeros(2))
             keys.append(V(self.k))
-        try:
-            self._update(graph, values, keys, t)
-        except RuntimeError:
-            self.n_solver_failures += 1
+        if not self._update(graph, values, keys, t):
             self.t_last, self.lost = t, True
             return
         self.t_last, self.lost = t, False
         self.events.clear()
         self.disagree_since = None
 
-    def _update(self, graph, values, new_keys, t) -> None:
+    def _update(self, graph, values, new_keys, t) -> bool:
+        """One smoother step; False (counted in ``n_solver_failures``) when gtsam refuses the system as
+        ill-conditioned (IndeterminateSystemException, a RuntimeError)."""
         stamps = gtsam.FixedLagSmootherKeyTimestampMap()
         rel = t - self.t0
         for i in range(len(self.aps)):
             stamps.insert((A(i), rel))
         for key in new_keys:
             stamps.insert((key, rel))
-        self.smoother.update(graph, values, stamps)
-        self.est = self.smoother.calculateEstimate()
-        self.xy = np.asarray(self.est.atPoint2(X(self.k)))
-        self.cov = np.asarray(self.smoother.marginalCovariance(X(self.k)))
+        try:
+            self.smoother.update(graph, values, stamps)
+            est = self.smoother.calculateEstimate()
+            cov = np.asarray(self.smoother.marginalCovariance(X(self.k)))
+        except RuntimeError:
+            self.n_solver_failures += 1
+            return False
+        self.est = est
+        self.xy = np.asarray(est.atPoint2(X(self.k)))
+        self.cov = cov
         self.kf.append((t, self.k))
         while self.kf and self.kf[0][0] < t - 0.9 * self.cfg.lag_s:
             self.kf.popleft()
+        return True
 
     def _save_ap_yaws(self) -> None:
         for i in range(len(self.aps)):
@@ -237,10 +243,7 @@ class TrackLocalizer:
             graph.add(ap_bearing_factor(A(int(a)), key, float(aoa), s_eff, robot="point",
                                         robust=cfg.robust if cfg.robust != "none" else None,
                                         robust_k=cfg.track_robust_k))
-        try:
-            self._update(graph, values, keys, t)
-        except RuntimeError:        # gtsam's IndeterminateSystemException: drop the track, restart from a snapshot
-            self.n_solver_failures += 1
+        if not self._update(graph, values, keys, t):      # drop the track, restart from a snapshot
             self.t_last = t
             self._declare_lost(t)
             return
