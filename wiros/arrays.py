@@ -15,6 +15,11 @@ YAML form (``ArrayGeometry.from_yaml``)::
     name: my_array                 # optional
     preset: rtac86u_ula            # either a preset ...
     positions_m: [[0, -0.039], ...]  # ... or explicit positions, one [x, y] per CSI chain
+    chains: [0, 1, 3]              # optional: the CSI chains (router cores) the rows belong to; default 0..n-1
+
+An array may cover a subset of the receiver's chains (a 3-core capture on cores 0, 1, 3 of an RT-AC86U): ``chains``
+names the CSI chain of each row, ``positions_for`` maps a frame's chain indices to positions, and frames are
+estimated on the chains the array lists (:meth:`ArrayGeometry.usable_chains`).
 """
 
 from __future__ import annotations
@@ -34,10 +39,12 @@ SQUARE_SIDE_M = 0.019
 
 @dataclass(frozen=True)
 class ArrayGeometry:
-    """Antenna positions ``positions_m`` (n, 2) in metres, row m = CSI chain m, in the array frame."""
+    """Antenna positions ``positions_m`` (n, 2) in metres in the array frame; row i belongs to CSI chain
+    ``chains[i]`` (default: row m = chain m)."""
 
     name: str
     positions_m: np.ndarray = field(repr=False)
+    chains: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         pos = np.asarray(self.positions_m, dtype=float)
@@ -45,10 +52,48 @@ class ArrayGeometry:
             raise ParameterError(f"array {self.name!r}: positions_m must be a finite (n, 2) array, got {pos.shape}")
         pos.setflags(write=False)
         object.__setattr__(self, "positions_m", pos)
+        chains = tuple(range(pos.shape[0])) if self.chains is None else tuple(int(c) for c in self.chains)
+        if len(chains) != pos.shape[0] or len(set(chains)) != len(chains) or min(chains) < 0:
+            raise ParameterError(f"array {self.name!r}: chains {list(chains)} must list {pos.shape[0]} distinct "
+                                 f"non-negative CSI chain indices, one per row of positions_m")
+        object.__setattr__(self, "chains", chains)
+        lut = np.full(max(chains) + 1, -1, dtype=int)
+        lut[list(chains)] = np.arange(len(chains))
+        lut.setflags(write=False)
+        object.__setattr__(self, "_row_of_chain", lut)
 
     @property
     def n_antennas(self) -> int:
         return int(self.positions_m.shape[0])
+
+    @property
+    def n_chain_slots(self) -> int:
+        """Number of CSI chain slots the array spans (``max(chains) + 1``): the columns of a calibration."""
+        return int(max(self.chains)) + 1
+
+    @property
+    def is_default_chains(self) -> bool:
+        return self.chains == tuple(range(self.n_antennas))
+
+    def has_chains(self, rx_chains) -> bool:
+        """True when every CSI chain index in ``rx_chains`` is one of the array's chains."""
+        idx = np.asarray(rx_chains, dtype=int)
+        lut = self._row_of_chain
+        return bool(np.all((idx >= 0) & (idx < lut.size)) and np.all(lut[np.clip(idx, 0, lut.size - 1)] >= 0))
+
+    def positions_for(self, rx_chains) -> np.ndarray:
+        """Positions (n, 2) of the given CSI chains; ParameterError when one is not in the array."""
+        idx = np.asarray(rx_chains, dtype=int)
+        if not self.has_chains(idx):
+            raise ParameterError(f"array {self.name!r} (chains {list(self.chains)}) has no antenna for CSI "
+                                 f"chain(s) {sorted(set(idx.tolist()) - set(self.chains))}")
+        return self.positions_m[self._row_of_chain[idx]]
+
+    def usable_chains(self, n_slots: int = 4) -> np.ndarray:
+        """Boolean mask (n_slots,) of the CSI chain slots the array has an antenna for."""
+        mask = np.zeros(n_slots, dtype=bool)
+        mask[[c for c in self.chains if c < n_slots]] = True
+        return mask
 
     @cached_property
     def is_linear(self) -> bool:
@@ -64,19 +109,34 @@ class ArrayGeometry:
         return self.is_linear and bool(np.allclose(self.positions_m[:, 0], self.positions_m[0, 0]))
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "positions_m": self.positions_m.tolist()}
+        out = {"name": self.name, "positions_m": self.positions_m.tolist()}
+        if not self.is_default_chains:
+            out["chains"] = list(self.chains)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "<dict>") -> "ArrayGeometry":
         if not isinstance(data, dict):
             raise InputFileError(source, "array description must be a mapping")
-        if "preset" in data:
-            geometry = preset(str(data["preset"]))
-            return ArrayGeometry(str(data.get("name", geometry.name)), geometry.positions_m)
-        if "positions_m" not in data:
-            raise InputFileError(source, "array description needs 'preset' or 'positions_m'")
+        unknown = set(data) - {"name", "preset", "positions_m", "chains"}
+        if unknown:
+            raise InputFileError(source, f"unknown array key(s) {sorted(unknown)}; known: name, preset, "
+                                         f"positions_m, chains")
+        chains = data.get("chains")
+        if chains is not None and (not isinstance(chains, (list, tuple))
+                                   or not all(isinstance(c, int) and not isinstance(c, bool) for c in chains)):
+            raise InputFileError(source, f"chains must be a list of CSI chain indices, got {chains!r}")
         try:
-            return cls(str(data.get("name", Path(source).stem)), np.asarray(data["positions_m"], dtype=float))
+            if "preset" in data:
+                geometry = preset(str(data["preset"]))
+                return ArrayGeometry(str(data.get("name", geometry.name)), geometry.positions_m,
+                                     chains if chains is not None else geometry.chains)
+            if "positions_m" not in data:
+                raise InputFileError(source, "array description needs 'preset' or 'positions_m'")
+            return cls(str(data.get("name", Path(source).stem)), np.asarray(data["positions_m"], dtype=float),
+                       chains)
+        except ParameterError as exc:
+            raise InputFileError(source, str(exc)) from exc
         except (TypeError, ValueError) as exc:
             raise InputFileError(source, f"bad positions_m: {exc}") from exc
 

@@ -114,7 +114,7 @@ def _derotated_columns(frames: Sequence[Prepared], aoa_rad: np.ndarray | None, a
     for i, f in enumerate(frames):
         y = f.csi
         if aoa_rad is not None:
-            a = steering_vector(array.positions_m[f.rx_chains], float(aoa_rad[i]), f.freqs_hz)     # (K, M)
+            a = steering_vector(array.positions_for(f.rx_chains), float(aoa_rad[i]), f.freqs_hz)   # (K, M)
             y = y * np.conj(a)[:, :, None]
         cols.append(y.reshape(-1, y.shape[2]))
     y = np.concatenate(cols, axis=1)
@@ -277,7 +277,7 @@ def _solve(frames: Sequence[Prepared], aoa_rad: np.ndarray | None, array: ArrayG
     elif model != "per_subcarrier":
         raise CalibrationError(f"unknown calibration model {model!r} (linear, per_subcarrier)")
     corr = corr * np.conj(corr[:, :1]) / np.abs(corr[:, :1])                   # chain 0 is the phase reference
-    full = np.ones((k_sub, array.n_antennas), dtype=complex)
+    full = np.ones((k_sub, max(array.n_chain_slots, int(ref.rx_chains.max()) + 1)), dtype=complex)
     full[:, ref.rx_chains] = corr
     # the correction is conj(F): chain phase offset φ_m = −phase, cable delay δ_m from the slope
     report = CalibrationReport(len(frames), y.shape[1], loss_cf, loss_lm, lm_it, float(np.median(resid)),
@@ -373,7 +373,7 @@ def load_calibration(path: str | Path, expect_key: tuple[str, int, int] | None =
     if not np.allclose(np.abs(corr), 1.0, atol=1e-6):
         raise CalibrationFileError(path, "correction is not unit modulus")
     array = ArrayGeometry.from_dict(header["array"], str(path)) if header.get("array") else None
-    if array is not None and array.n_antennas != corr.shape[1]:
+    if array is not None and array.n_chain_slots != corr.shape[1]:
         raise CalibrationFileError(path, "array geometry and correction disagree on the number of chains")
     cal = Calibration(str(header["rx_id"]), int(header["chan"]), bw, corr, array, str(header.get("method", "")),
                       float(header.get("created_unix", 0.0)), dict(header.get("stats") or {}))

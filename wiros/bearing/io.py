@@ -3,10 +3,12 @@
 Columns ``t,rx_id,txmac,chan,bw,rssi,aoa_deg,aod_deg,sigma_deg`` (header row required):
 
 - ``t``: seconds (capture time of the frame), ``rx_id``: receiver id, ``txmac``: transmitter MAC,
-- ``chan``: centre channel, ``bw``: bandwidth in MHz, ``rssi``: dBm,
+- ``chan``: centre channel, ``bw``: bandwidth in MHz, ``rssi``: dBm; empty or ``nan`` when the capture carries
+  none (old nexmon headers have no RSSI),
 - ``aoa_deg``: degrees, counter-clockwise from the receive array's +x axis toward the transmitter,
 - ``aod_deg``: degrees in the transmit array frame toward the receiver; empty when there is none,
-- ``sigma_deg``: 1-sigma AoA uncertainty in degrees.
+- ``sigma_deg``: 1-sigma AoA uncertainty in degrees; empty means unknown and reads as :data:`DEFAULT_SIGMA_DEG`
+  (a typical real-room 20 MHz error, bench/RESULTS.md "Real captures").
 
 Optional trailing columns written by :func:`write_bearings_csv` and accepted by the reader: ``sigma_aod_deg``,
 ``algorithm``, ``calibrated`` (0/1), ``seq``. Unknown extra columns are ignored.
@@ -28,6 +30,7 @@ from wiros.errors import InputFileError
 
 REQUIRED_COLUMNS = ("t", "rx_id", "txmac", "chan", "bw", "rssi", "aoa_deg", "aod_deg", "sigma_deg")
 OPTIONAL_COLUMNS = ("sigma_aod_deg", "algorithm", "calibrated", "seq")
+DEFAULT_SIGMA_DEG = 10.0
 
 
 def _fmt(x: float | None, digits: int = 6) -> str:
@@ -58,7 +61,8 @@ def write_bearings_csv(path: str | Path, bearings: Iterable[Bearing]) -> int:
     return n
 
 
-def _float(row: dict, key: str, path: Path, line: int, allow_empty: bool = False) -> float | None:
+def _float(row: dict, key: str, path: Path, line: int, allow_empty: bool = False,
+           allow_nan: bool = False) -> float | None:
     raw = (row.get(key) or "").strip()
     if raw == "":
         if allow_empty:
@@ -68,9 +72,16 @@ def _float(row: dict, key: str, path: Path, line: int, allow_empty: bool = False
         value = float(raw)
     except ValueError:
         raise InputFileError(path, f"line {line}: column {key!r} is not a number: {raw!r}") from None
+    if allow_nan and math.isnan(value):
+        return value
     if not math.isfinite(value):
         raise InputFileError(path, f"line {line}: column {key!r} is not finite: {raw!r}")
     return value
+
+
+def _rssi(row: dict, path: Path, line: int) -> float:
+    value = _float(row, "rssi", path, line, allow_empty=True, allow_nan=True)
+    return float("nan") if value is None else value
 
 
 def read_bearings_csv(path: str | Path) -> list[Bearing]:
@@ -101,7 +112,8 @@ def read_bearings_csv(path: str | Path) -> list[Bearing]:
                 bw = _float(row, "bw", path, line)
                 if chan != int(chan) or bw != int(bw):
                     raise InputFileError(path, f"line {line}: chan and bw must be integers")
-                sigma = _float(row, "sigma_deg", path, line)
+                sigma = _float(row, "sigma_deg", path, line, allow_empty=True)
+                sigma = DEFAULT_SIGMA_DEG if sigma is None else sigma
                 if sigma <= 0:
                     raise InputFileError(path, f"line {line}: sigma_deg must be positive, got {sigma}")
                 aod = _float(row, "aod_deg", path, line, allow_empty=True)
@@ -115,7 +127,7 @@ def read_bearings_csv(path: str | Path) -> list[Bearing]:
                     raise InputFileError(path, f"line {line}: column 'seq' is not an integer: {seq_raw!r}") from None
                 out.append(Bearing(
                     t=_float(row, "t", path, line), rx_id=row["rx_id"].strip(), txmac=row["txmac"].strip().lower(),
-                    chan=int(chan), bw_mhz=int(bw), rssi_dbm=_float(row, "rssi", path, line),
+                    chan=int(chan), bw_mhz=int(bw), rssi_dbm=_rssi(row, path, line),
                     aoa_rad=float(np.deg2rad(_float(row, "aoa_deg", path, line))),
                     aod_rad=None if aod is None else float(np.deg2rad(aod)),
                     sigma_aoa_rad=float(np.deg2rad(sigma)),
@@ -128,4 +140,4 @@ def read_bearings_csv(path: str | Path) -> list[Bearing]:
     return out
 
 
-__all__ = ["OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "read_bearings_csv", "write_bearings_csv"]
+__all__ = ["DEFAULT_SIGMA_DEG", "OPTIONAL_COLUMNS", "REQUIRED_COLUMNS", "read_bearings_csv", "write_bearings_csv"]

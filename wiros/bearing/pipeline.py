@@ -17,6 +17,10 @@ bench/bench_sigma_floor.py on simulated scenes with walls so that std(err/Ïƒ) â‰
 it off).
 
 Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
+
+Chains and the array: only the CSI chains the array lists are used (``ArrayGeometry.chains``). A frame whose
+received chains do not fit the array is reported once per (receiver, chain set) in ``warnings``: extra chains are
+ignored; fewer than two usable chains is an ``array_mismatch`` drop.
 """
 
 from __future__ import annotations
@@ -92,6 +96,9 @@ class BearingPipeline:
         self.monitor = monitor           # optional wiros.bearing.stale.CalibrationMonitor, fed calibrated frames
         self.newly_stale: deque = deque(maxlen=64)   # keys the monitor flagged stale (callers pop them)
         self.drops: Counter = Counter()
+        self.warnings: list[str] = []      # one line per distinct chain/array mismatch (bounded)
+        self._rx_allowed = array.usable_chains(max(4, array.n_chain_slots))
+        self._chain_sets_seen: set[tuple[str, tuple[int, ...]]] = set()
         self.n_in = 0
         self.n_out = 0
         self._state: OrderedDict[tuple[str, str], _TxState] = OrderedDict()
@@ -102,6 +109,25 @@ class BearingPipeline:
 
     def _drop(self, reason: str) -> None:
         self.drops[reason] += 1
+
+    def _check_chains(self, rx_id: str, frame) -> None:
+        """Warn once per (receiver, received chain set) that does not fit the array's chains."""
+        valid = getattr(frame, "valid", None)
+        if valid is None:
+            return
+        received = tuple(int(c) for c in np.flatnonzero(np.asarray(valid, bool).any(axis=1)))
+        key = (rx_id, received)
+        if key in self._chain_sets_seen or len(self._chain_sets_seen) > 64:
+            return
+        self._chain_sets_seen.add(key)
+        extra = sorted(set(received) - set(self.array.chains))
+        if not extra:
+            return
+        usable = sorted(set(received) & set(self.array.chains))
+        what = (f"using chains {usable}, ignoring {extra}" if len(usable) >= 2 else
+                "fewer than two chains in common: its frames are dropped as array_mismatch")
+        self.warnings.append(f"receiver {rx_id or '(no rx_id)'}: frames on chains {list(received)} do not fit "
+                             f"array {self.array.name!r} (chains {list(self.array.chains)}); {what}")
 
     def _expire(self, now: float) -> None:
         for key in [k for k, s in self._state.items() if now - s.last_t > self.ttl_s]:
@@ -140,8 +166,14 @@ class BearingPipeline:
             if cal is None and self.require_calibration:
                 self._drop("no_calibration")
                 return None
+        self._check_chains(rx_id, frame)
         try:
-            p = preprocess(frame, cal)
+            try:
+                p = preprocess(frame, cal, rx_allowed=self._rx_allowed)
+            except BearingError as exc:
+                if getattr(exc, "reason", "") == "missing_chains" and self._fits_without_mask(frame):
+                    exc.reason = "array_mismatch"
+                raise
             if self.monitor is not None and p.calibrated:
                 key = (rx_id, int(frame.chan), int(frame.bw_mhz))
                 if self.monitor.observe(key, p):
@@ -150,7 +182,7 @@ class BearingPipeline:
             est = self.estimator.estimate(window, with_profile=self.with_profile)
             aod, sigma_aod = est.aod_rad, est.sigma_aod_rad
             if aod is None and self.tx_array is not None and est.range_m is not None:
-                out = estimate_aod(window[-1:], est.aoa_rad, est.range_m, self.array.positions_m[p.rx_chains],
+                out = estimate_aod(window[-1:], est.aoa_rad, est.range_m, self.array.positions_for(p.rx_chains),
                                    self.tx_array)
                 if out is not None:
                     aod, sigma_aod = out[0], out[1]
@@ -167,6 +199,11 @@ class BearingPipeline:
         return Bearing(t, rx_id, str(getattr(frame, "txmac", getattr(frame, "tx_mac", ""))).lower(), int(frame.chan),
                        int(frame.bw_mhz), float(rssi), float(est.aoa_rad), aod, sigma,
                        sigma_aod, self.algorithm, p.calibrated, int(getattr(frame, "seq", 0)), est.profile)
+
+    @staticmethod
+    def _fits_without_mask(frame) -> bool:
+        valid = getattr(frame, "valid", None)
+        return valid is not None and int(np.asarray(valid, bool).any(axis=1).sum()) >= 2
 
     def run(self, frames) -> list[Bearing]:
         """Process an iterable of frames; returns the bearings produced."""

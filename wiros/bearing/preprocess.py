@@ -122,10 +122,12 @@ def remove_sto(csi: np.ndarray, k: np.ndarray, exclude: np.ndarray | None = None
     return csi * ramp[:, None, None], float(tau_s)
 
 
-def preprocess(frame, calibration=None, apply_sto: bool = True) -> Prepared:
+def preprocess(frame, calibration=None, apply_sto: bool = True, rx_allowed: np.ndarray | None = None) -> Prepared:
     """Preprocess a :class:`wiros.csi.frames.Frame` (or any object with csi/valid/chan/bw_mhz/t/rx_id).
 
     ``calibration``: a :class:`wiros.bearing.calibration.Calibration` for this frame's key, or None.
+    ``rx_allowed``: boolean mask over the CSI chain slots that may be used (the chains the array has antennas for,
+    :meth:`wiros.arrays.ArrayGeometry.usable_chains`); other chains are ignored as if they were not received.
     Raises :class:`BadCsi` (with ``reason``) or :class:`CalibrationMismatch`.
     """
     plan = subcarrier_plan(int(frame.bw_mhz))
@@ -134,6 +136,11 @@ def preprocess(frame, calibration=None, apply_sto: bool = True) -> Prepared:
     if raw.ndim != 3 or raw.shape[0] != nfft:
         raise BadCsi(f"CSI shape {raw.shape} does not match {plan.bw_mhz} MHz ({nfft} subcarriers)", "bad_shape")
     valid = np.asarray(getattr(frame, "valid", np.ones(raw.shape[1:], bool)), bool)
+    if rx_allowed is not None:
+        allowed = np.zeros(valid.shape[0], bool)
+        n = min(valid.shape[0], np.size(rx_allowed))
+        allowed[:n] = np.asarray(rx_allowed, bool)[:n]
+        valid = valid & allowed[:, None]
     selected = raw[plan.raw_index]
     finite = np.isfinite(selected).all(axis=0)
     if not finite.all():

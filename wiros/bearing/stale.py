@@ -53,7 +53,9 @@ def steering_fit(p: Prepared, array: ArrayGeometry) -> float | None:
     if not np.all(np.isfinite(mag)) or np.any(mag <= 0):
         return None
     w = z / mag
-    pos = array.positions_m[np.asarray(p.rx_chains)]
+    if not array.has_chains(p.rx_chains):
+        return None
+    pos = array.positions_for(p.rx_chains)
     a = _steering(tuple(map(tuple, np.round(pos, 6))), float(np.round(np.mean(p.freqs_hz), -3)))
     m = w.size
     return float(np.max(np.abs(np.conj(a).T @ w)) ** 2 / m ** 2)

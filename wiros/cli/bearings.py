@@ -19,6 +19,9 @@ def register(sub) -> None:
     p.add_argument("--mac", action="append", default=[], help="only these transmitter MACs")
     p.add_argument("--start-s", type=float, default=None, help="only frames from this capture time on (s)")
     p.add_argument("--end-s", type=float, default=None, help="only frames up to this capture time (s)")
+    p.add_argument("--rx-id", default=None,
+                   help="receiver id of every frame (default: from the capture: nexmon datagrams all come from "
+                        "10.10.10.10, so name the router when merging several routers' captures)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=run)
 
@@ -31,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from wiros.arrays import load_array
     from wiros.bearing import BearingPipeline, CalibrationStore, write_bearings_csv
     from wiros.csi.capture import iter_frames
+    from wiros.errors import WirosError
 
     from wiros.bearing.blas import limit_blas_threads
 
@@ -41,7 +45,9 @@ def run(args: argparse.Namespace) -> int:
                            tx_array=load_array(args.tx_array) if args.tx_array else None)
     macs = {m.lower() for m in args.mac}
     bearings = []
-    for frame in tqdm(iter_frames(args.capture), desc="bearings", unit="frame", disable=None):
+    n_read = 0
+    for frame in tqdm(iter_frames(args.capture, rx_id=args.rx_id), desc="bearings", unit="frame", disable=None):
+        n_read += 1
         if macs and frame.txmac.lower() not in macs:
             continue
         if (args.start_s is not None and frame.t < args.start_s) or (args.end_s is not None and frame.t > args.end_s):
@@ -49,6 +55,16 @@ def run(args: argparse.Namespace) -> int:
         b = pipe.process(frame)
         if b is not None:
             bearings.append(b)
+    for line in pipe.warnings:
+        print(f"warning: {args.capture}: {line}", file=sys.stderr)
+    if store is not None and bearings and not any(b.calibrated for b in bearings):
+        raise WirosError(f"{', '.join(args.calibration)}: calibration for {store.keys()} fits none of the capture's "
+                         f"(rx_id, chan, bw) {sorted(pipe.missing_calibrations)} (use --rx-id to name the receiver); "
+                         f"nothing written to {args.out}")
+    if not bearings:
+        why = (f"drops: {dict(pipe.drops)}" if pipe.n_in else
+               "no frame passed --mac/--start-s/--end-s" if n_read else "the capture holds no CSI frames")
+        raise WirosError(f"{args.capture}: no bearings from {n_read} frames ({why}); nothing written to {args.out}")
     n = write_bearings_csv(args.out, bearings)
     print(f"{n} bearings from {pipe.n_in} frames -> {args.out}; drops: {dict(pipe.drops) or 'none'}")
     if store is None:

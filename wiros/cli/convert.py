@@ -31,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--chip", choices=CHIPS, default=None, help="override the chip id in the datagram headers")
     p.add_argument("--topic", default="/csi", help="topic to record on (default: %(default)s)")
     p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    p.add_argument("--rx-id", default=None, help="receiver id (Wifi rx_id) of every message (default: the datagram "
+                                                 "source, which nexmon fixes at 10.10.10.10 on every router)")
     p.set_defaults(func=run)
 
 
@@ -60,12 +62,13 @@ def run(args: argparse.Namespace) -> int:
             decoded += 1
             yield d
 
-    n_frames = write_frames(args.out, assemble(counted()), topic=args.topic, storage=args.storage,
-                            overwrite=args.force)
+    n_frames = write_frames(args.out, assemble(counted(), rx_id=args.rx_id or ""), topic=args.topic,
+                            storage=args.storage, overwrite=args.force)
     print(f"{args.capture}: {decoded} datagrams -> {n_frames} frames on {args.topic} in {args.out}")
     if drops:
         detail = ", ".join(f"{reason}={count}" for reason, count in sorted(drops.items()))
         print(f"dropped {sum(drops.values())} bad datagrams: {detail}", file=sys.stderr)
     if n_frames == 0:
-        print(f"warning: {args.capture} holds no decodable nexmon CSI", file=sys.stderr)
+        print(f"error: {args.capture} holds no decodable nexmon CSI", file=sys.stderr)
+        return 2
     return 0

@@ -25,6 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="nexmon MATLAB reference scaling (per-packet normalisation; for comparisons only)")
     p.add_argument("--chip", choices=CHIPS, help="override the chip id in the header")
     p.add_argument("--timeout", type=float, default=0.05, help="frame assembly timeout, s (default 0.05)")
+    p.add_argument("--rx-id", default=None, help="receiver id of every frame (default: the datagram source, "
+                                                 "which nexmon fixes at 10.10.10.10 on every router)")
     p.set_defaults(func=run)
 
 
@@ -44,8 +46,9 @@ def run(args: argparse.Namespace) -> int:
         if not batches:
             raise CaptureError(args.capture, f"no decodable nexmon datagrams (drops: {dict(drops) or 'none'})")
         (b,) = batches.values()
+        src = b.src.astype(str) if args.rx_id is None else np.full(len(b), args.rx_id)
         np.savez(args.out, csi=b.csi, core=b.core, nss=b.nss, seq=b.seq, mac=b.mac.astype(str), rssi=b.rssi_dbm,
-                 chanspec=b.chanspec, chan=b.chan, bw=b.bw_mhz, chip=b.chip.astype(str), t=b.t, src=b.src.astype(str))
+                 chanspec=b.chanspec, chan=b.chan, bw=b.bw_mhz, chip=b.chip.astype(str), t=b.t, src=src)
         print(f"{args.capture}: {len(b)} datagrams -> {args.out}; dropped {sum(drops.values())} {dict(drops)}")
         return 0
     stats = CaptureStats()
@@ -53,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     n_records = len(read_udp(args.capture))
     with _progress(n_records, "decode") as bar:
         for frame in iter_pcap_frames(args.capture, chip=args.chip, autoscale=args.autoscale,
-                                      timeout_s=args.timeout, stats=stats):
+                                      timeout_s=args.timeout, rx_id=args.rx_id, stats=stats):
             frames.append(frame)
             bar.update(frame.n_datagrams)
     if not frames:

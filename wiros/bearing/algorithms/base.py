@@ -315,7 +315,7 @@ class BearingEstimator:
         self._y_linear = bool(array.is_y_axis_linear)
 
     def positions(self, p: Prepared) -> np.ndarray:
-        return self.array.positions_m[p.rx_chains]
+        return self.array.positions_for(p.rx_chains)
 
     def estimate(self, window: Prepared | Sequence[Prepared], with_profile: bool = True) -> Estimate:
         """Estimate from one prepared frame or a window of them (oldest first)."""
@@ -323,9 +323,9 @@ class BearingEstimator:
         if not frames:
             raise BadCsi("empty window", "empty_window")
         newest = frames[-1]
-        if newest.rx_chains.max() >= self.array.n_antennas:
-            raise BadCsi(f"frame has chain {int(newest.rx_chains.max())} but array {self.array.name!r} has "
-                         f"{self.array.n_antennas} antennas", "array_mismatch")
+        if not self.array.has_chains(newest.rx_chains):
+            raise BadCsi(f"frame chains {newest.rx_chains.tolist()} do not fit array {self.array.name!r} (chains "
+                         f"{list(self.array.chains)})", "array_mismatch")
         frames = [f for f in frames if np.array_equal(f.rx_chains, newest.rx_chains) and f.chan == newest.chan
                   and f.bw_mhz == newest.bw_mhz] if self.uses_window else [newest]
         est = self.estimate_window(frames, with_profile)
