@@ -7,8 +7,6 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-from wiros.csi.bag import bag_info
-from wiros.csi.bag_repair import reindex
 from wiros.errors import WirosError
 
 
@@ -29,6 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_reindex(args: argparse.Namespace) -> int:
+    from wiros.csi.bag_repair import reindex
+
     failed = 0
     for path in args.paths:
         try:
@@ -51,6 +51,8 @@ def _stamp(t_ns: int | None) -> str:
 
 
 def run_info(args: argparse.Namespace) -> int:
+    from wiros.csi.bag import bag_info
+
     info = bag_info(args.path)
     print(f"path:     {info.path} ({info.kind})")
     print(f"messages: {info.messages}")

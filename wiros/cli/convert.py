@@ -8,13 +8,12 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
-from tqdm import tqdm
+from typing import TYPE_CHECKING
 
-from wiros.csi.bag import write_frames
-from wiros.csi.errors import DecodeError
-from wiros.csi.frames import assemble
-from wiros.csi.nexmon import CHIPS, Datagram, decode_datagram
-from wiros.csi.pcap import read_udp
+from wiros.csi.chips import CHIPS
+
+if TYPE_CHECKING:
+    from wiros.csi.nexmon import Datagram
 
 _PROGRESS_MIN_DATAGRAMS = 5000  # below this a progress bar is only noise
 
@@ -37,6 +36,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _datagrams(capture: Path, chip: str | None, drops: Counter) -> Iterator[Datagram]:
+    from tqdm import tqdm
+
+    from wiros.csi.errors import DecodeError
+    from wiros.csi.nexmon import decode_datagram
+    from wiros.csi.pcap import read_udp
+
     records = read_udp(capture)
     n = len(records)
     bar = tqdm(total=n, unit="dgram", desc="decoding", file=sys.stderr, disable=None if n >= _PROGRESS_MIN_DATAGRAMS
@@ -53,6 +58,9 @@ def _datagrams(capture: Path, chip: str | None, drops: Counter) -> Iterator[Data
 
 
 def run(args: argparse.Namespace) -> int:
+    from wiros.csi.bag import write_frames
+    from wiros.csi.frames import assemble
+
     drops: Counter = Counter()
     decoded = 0
 

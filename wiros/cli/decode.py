@@ -5,12 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
-from wiros.csi.capture import CaptureStats, iter_pcap_frames
-from wiros.csi.errors import CaptureError
-from wiros.csi.nexmon import CHIPS, decode_batch
-from wiros.csi.pcap import read_udp
+from wiros.csi.chips import CHIPS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,6 +32,13 @@ def _progress(total: int, desc: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from wiros.csi.capture import CaptureStats, iter_pcap_frames
+    from wiros.csi.errors import CaptureError
+    from wiros.csi.nexmon import decode_batch
+    from wiros.csi.pcap import read_udp
+
     args.out.parent.mkdir(parents=True, exist_ok=True)
     if args.per_datagram:
         records = read_udp(args.capture)

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from wiros.bearing.io import read_bearings_csv
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("iot-map", help="map IoT devices from robot poses and robot-side bearings")
@@ -26,6 +24,7 @@ def run(args: argparse.Namespace) -> int:
 
     import yaml
 
+    from wiros.bearing.io import read_bearings_csv
     from iot_mapping.mapper import MapperConfig, map_devices, read_poses_csv, write_devices_csv
 
     cfg_path = Path(args.config) if args.config else Path(__file__).resolve().parents[1] / "config" / "iot_mapper.yaml"

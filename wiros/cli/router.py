@@ -17,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("router", help="virtual nexmon router (simulated RT-AC86U on loopback)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="router_command", metavar="ACTION", required=True)
-    from wiros.sim.router import add_arguments
+    from wiros.sim.router_args import add_arguments
     serve = sub.add_parser("serve", help="run a virtual router until SIGTERM/SIGINT")
     add_arguments(serve)
     ex = sub.add_parser("exec", help="run a command string on a running router")

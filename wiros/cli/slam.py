@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-import yaml
 
 DESCRIPTION = """\
 Optimise a robot trajectory and the AP map (positions AND array yaws) from wheel odometry and WiFi bearings.
@@ -52,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import yaml
+
     from tqdm import tqdm
 
     from wiros.arrays import load_array

@@ -43,8 +43,7 @@ MAX_NFFT = 256
 MAX_PAYLOAD_BYTES = HEADER_BYTES + 4 * MAX_NFFT
 NEXMON_UDP_PORT = 5500
 
-CHIP_IDS = {0x006A: "4366c0", 0x0065: "43455c0", 0x0001: "4339", 0x0003: "4358", 0xDEAD: "4358"}
-CHIPS = ("4366c0", "43455c0", "4339", "4358")
+from wiros.csi.chips import CHIP_IDS, CHIPS  # noqa: E402  (re-exported)
 _FLOAT_FORMAT = {"4366c0": (12, 6), "4358": (9, 5)}   # (nman incl. sign, nexp)
 _AUTOSCALE_NBITS = 10
 _WIROS_EXP_OFFSET = 23

@@ -13,11 +13,24 @@ Modules: :mod:`~wiros.sim.channel` (paths -> CSI), :mod:`~wiros.sim.multipath` (
 :mod:`~wiros.sim.engine`, :mod:`~wiros.sim.crb`, :mod:`~wiros.sim.scenarios` (``wiros sim`` output).
 """
 
-from wiros.sim.channel import PathArrays, PropagationPath, channel_matrix, csi_from_paths
-from wiros.sim.engine import GroundTruth, ScanResult, SimFrame, Simulator, Tuning
-from wiros.sim.errors import SceneError, SimError, UnknownNode
-from wiros.sim.impairments import ChainOffsets, ImpairmentConfig, Impairments
-from wiros.sim.scene import Radio, Scene, Wall, available_scenes
+import importlib
+
+# exported lazily (PEP 562): importing a leaf such as wiros.sim.router_args must not load the simulator
+_EXPORTS = {
+    "PathArrays": "channel", "PropagationPath": "channel", "channel_matrix": "channel", "csi_from_paths": "channel",
+    "GroundTruth": "engine", "ScanResult": "engine", "SimFrame": "engine", "Simulator": "engine", "Tuning": "engine",
+    "SceneError": "errors", "SimError": "errors", "UnknownNode": "errors",
+    "ChainOffsets": "impairments", "ImpairmentConfig": "impairments", "Impairments": "impairments",
+    "Radio": "scene", "Scene": "scene", "Wall": "scene", "available_scenes": "scene",
+}
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'wiros.sim' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"wiros.sim.{module}"), name)
+
 
 __all__ = ["ChainOffsets", "GroundTruth", "ImpairmentConfig", "Impairments", "PathArrays", "PropagationPath", "Radio",
            "ScanResult", "Scene", "SceneError", "SimError", "SimFrame", "Simulator", "Tuning", "UnknownNode", "Wall",
