@@ -8,7 +8,12 @@ Per epoch (each new bearing time) the bearings of the last ``window_s`` seconds 
 1. multi-start: the weighted least-squares line intersection, every pairwise ray intersection of the newest bearings,
    and the centre of the region;
 2. iteratively-reweighted Gauss-Newton (Levenberg damping) from each start, all epochs and starts at once (NumPy);
-3. the start with the lowest robust cost wins; its Gauss-Newton covariance gives ``sigma_xy``.
+3. the start with the lowest robust cost wins; its Gauss-Newton covariance gives ``cov`` (m²) and
+   ``sigma_xy = sqrt(trace(cov) / 2)``.
+
+:func:`snapshot_rows` solves the same problem for rows that already hold at most one bearing per AP (one column per
+AP, e.g. one transmission of :mod:`kidnapped.associate` per row) instead of time windows; both paths share
+:func:`_solve_rows` (effective sigma, start points, :func:`solve_batch`).
 
 This is the same model as :func:`wiros.factors.ap_bearing_factor` on a Point2 robot with known AP poses, evaluated in
 NumPy because a recording has ~10^5 epochs: one small GTSAM graph per epoch costs ~1 ms of Python each.
@@ -38,13 +43,36 @@ class BearingArrays:
 
 @dataclass
 class SnapshotResult:
-    """Batched fixes: one row per epoch time ``t``; ``n_aps`` APs used; ``cost`` = robust cost per bearing."""
+    """Batched fixes: one row per epoch time ``t``; ``n_aps`` APs used; ``cost`` = robust cost per bearing;
+    ``cov_xx``/``cov_xy``/``cov_yy`` the fix covariance in m² (NaN where there is no fix, like ``xy``)."""
 
     t: np.ndarray
     xy: np.ndarray
     sigma_xy: np.ndarray
     n_aps: np.ndarray
     cost: np.ndarray
+    cov_xx: np.ndarray | None = None
+    cov_xy: np.ndarray | None = None
+    cov_yy: np.ndarray | None = None
+
+    @classmethod
+    def empty(cls, t: np.ndarray, n_aps: np.ndarray) -> "SnapshotResult":
+        """All-NaN result at times ``t`` (filled by :meth:`store`)."""
+        n = len(t)
+        nan = lambda: np.full(n, np.nan)  # noqa: E731
+        return cls(t, np.full((n, 2), np.nan), nan(), n_aps, nan(), nan(), nan(), nan())
+
+    def store(self, idx: np.ndarray, xy: np.ndarray, cov: np.ndarray, cost: np.ndarray) -> None:
+        """Write solved rows ``idx``: positions ``xy (n, 2)``, covariances ``cov (n, 2, 2)``, ``cost (n,)``."""
+        self.xy[idx] = xy
+        self.sigma_xy[idx] = np.sqrt(np.clip(np.trace(cov, axis1=1, axis2=2) / 2.0, 0, None))
+        self.cost[idx] = cost
+        self.cov_xx[idx], self.cov_xy[idx], self.cov_yy[idx] = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+
+    @property
+    def cov(self) -> np.ndarray:
+        """Covariances as ``(N, 2, 2)`` (m²)."""
+        return np.stack([np.stack([self.cov_xx, self.cov_xy], -1), np.stack([self.cov_xy, self.cov_yy], -1)], -2)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -181,42 +209,66 @@ def _starts(ap_xy_newest, beta_newest, have, lo, hi):
     return np.clip(np.stack(starts, axis=1), lo, hi)
 
 
-def snapshot_batch(aps: list[AccessPoint], b: BearingArrays, epochs: np.ndarray, cfg: LocalizerConfig,
-                   chunk: int = 4000) -> SnapshotResult:
-    """Fixes at ``epochs`` (sorted times); epochs with fewer than ``cfg.min_aps`` APs in the window get NaN."""
+def _solve_rows(aps: list[AccessPoint], apk: np.ndarray, aoa: np.ndarray, sigma: np.ndarray, valid: np.ndarray,
+                newest_aoa: np.ndarray, have: np.ndarray, cfg: LocalizerConfig, age: np.ndarray | None = None):
+    """The shared core of both snapshot paths. Rows of padded bearings ``apk``/``aoa``/``sigma``/``valid``/``age``
+    ``(N, K)`` (AP index, local AoA, 1-sigma, slot used, age in s) and each AP's newest AoA ``newest_aoa (N, A)``
+    (``have`` marks which exist) for the start points. Returns ``xy (N, 2)``, ``cov (N, 2, 2)``, ``cost (N,)``."""
     lo, hi = region_of(aps, cfg.region_margin_m)
     ap_xy_all = np.array([a.xy_m for a in aps], dtype=float)
     ap_yaw = np.array([a.yaw_rad for a in aps], dtype=float)
     ap_lin = np.array([a.linear for a in aps], dtype=bool)
-    N = len(epochs)
-    xy = np.full((N, 2), np.nan)
-    sig = np.full(N, np.nan)
-    cost = np.full(N, np.nan)
-    n_aps_out = np.zeros(N, dtype=int)
-    for s in range(0, N, chunk):
+    lin = ap_lin[apk]
+    beta = ap_yaw[apk] + aoa
+    mirror = None
+    if cfg.mirror == "mixture":
+        mirror = np.where(lin, ap_yaw[apk] + (np.pi - aoa), beta)
+    sigma_eff = _effective_sigma(aoa, sigma, lin, cfg)
+    beta_new = ap_yaw[None, :] + newest_aoa
+    starts = _starts(np.broadcast_to(ap_xy_all, (len(beta_new),) + ap_xy_all.shape), beta_new, have, lo, hi)
+    return solve_batch(ap_xy_all[apk], beta, sigma_eff, valid, starts, lo, hi, cfg, mirror, age)
+
+
+def snapshot_batch(aps: list[AccessPoint], b: BearingArrays, epochs: np.ndarray, cfg: LocalizerConfig,
+                   chunk: int = 4000) -> SnapshotResult:
+    """Fixes at ``epochs`` (sorted times); epochs with fewer than ``cfg.min_aps`` APs in the window get NaN."""
+    out = SnapshotResult.empty(epochs, np.zeros(len(epochs), dtype=int))
+    for s in range(0, len(epochs), chunk):
         ep = epochs[s:s + chunk]
         apk, aoa, sigma, valid, newest, age = gather_windows(b, len(aps), ep, cfg)
         n_aps = (newest >= 0).sum(1)
-        n_aps_out[s:s + chunk] = n_aps
+        out.n_aps[s:s + chunk] = n_aps
         use = n_aps >= cfg.min_aps
         if not use.any():
             continue
-        apk, aoa, sigma, valid, newest, age = apk[use], aoa[use], sigma[use], valid[use], newest[use], age[use]
-        lin = ap_lin[apk]
-        beta = ap_yaw[apk] + aoa
-        mirror = ap_yaw[apk] + (np.pi - aoa) if cfg.mirror == "mixture" else None
-        if mirror is not None:
-            mirror = np.where(lin, mirror, beta)
-        sigma_eff = _effective_sigma(aoa, sigma, lin, cfg)
-        have = newest >= 0
-        beta_new = ap_yaw[None, :] + b.aoa_rad[np.maximum(newest, 0)]
-        starts = _starts(np.broadcast_to(ap_xy_all, (len(beta_new),) + ap_xy_all.shape), beta_new, have, lo, hi)
-        p, cov, c = solve_batch(ap_xy_all[apk], beta, sigma_eff, valid, starts, lo, hi, cfg, mirror, age)
-        idx = np.arange(s, s + len(ep))[use]
-        xy[idx] = p
-        sig[idx] = np.sqrt(np.clip(np.trace(cov, axis1=1, axis2=2) / 2.0, 0, None))
-        cost[idx] = c
-    return SnapshotResult(epochs, xy, sig, n_aps_out, cost)
+        newest = newest[use]
+        p, cov, c = _solve_rows(aps, apk[use], aoa[use], sigma[use], valid[use], b.aoa_rad[np.maximum(newest, 0)],
+                                newest >= 0, cfg, age[use])
+        out.store(np.arange(s, s + len(ep))[use], p, cov, c)
+    return out
 
 
-__all__ = ["BearingArrays", "SnapshotResult", "gather_windows", "region_of", "snapshot_batch", "solve_batch"]
+def snapshot_rows(aps: list[AccessPoint], t: np.ndarray, aoa_rad: np.ndarray, sigma_rad: np.ndarray,
+                  valid: np.ndarray, cfg: LocalizerConfig, chunk: int = 4000) -> SnapshotResult:
+    """Fixes from rows of simultaneous bearings: ``aoa_rad``/``sigma_rad``/``valid`` ``(N, A)``, column ``a`` = AP
+    ``a`` (at most one bearing per AP and row, no hold so no age). Rows with fewer than ``cfg.min_aps`` get NaN."""
+    valid = np.asarray(valid, dtype=bool)
+    # padding slots must stay finite: they are masked by ``valid`` but still enter the arithmetic
+    aoa = np.where(valid, aoa_rad, 0.0)
+    sigma = np.where(valid, sigma_rad, 1.0)
+    n_aps = valid.sum(1)
+    out = SnapshotResult.empty(np.asarray(t, dtype=float), n_aps)
+    apk_row = np.arange(len(aps))
+    for s in range(0, len(out.t), chunk):
+        rows = np.arange(s, min(s + chunk, len(out.t)))
+        rows = rows[n_aps[rows] >= cfg.min_aps]
+        if len(rows) == 0:
+            continue
+        apk = np.broadcast_to(apk_row, (len(rows), len(aps)))
+        p, cov, c = _solve_rows(aps, apk, aoa[rows], sigma[rows], valid[rows], aoa[rows], valid[rows], cfg)
+        out.store(rows, p, cov, c)
+    return out
+
+
+__all__ = ["BearingArrays", "SnapshotResult", "gather_windows", "region_of", "snapshot_batch", "snapshot_rows",
+           "solve_batch"]
