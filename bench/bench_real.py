@@ -66,6 +66,36 @@ def wiros(*args) -> str:
     return r.stdout
 
 
+def chi2_intersection(aoa_deg: dict[str, float], s_deg: float, endfire_limit_deg: float = 70.0) -> float:
+    """Chi-square of the weighted least-squares intersection of one point's router bearings (no truth used):
+    sigma_i = s / max(cos(aoa_i), cos(endfire_limit)), the ULA's beam widening toward end-fire."""
+    from scipy.optimize import least_squares
+
+    aps = list(aoa_deg)
+    aoa = np.array([aoa_deg[a] for a in aps])
+    sig = np.radians(s_deg) / np.maximum(np.cos(np.radians(aoa)), np.cos(np.radians(endfire_limit_deg)))
+
+    def res(p):
+        out = []
+        for ap, a, sg in zip(aps, aoa, sig):
+            (ax, ay), yaw = AP_POSES[ap]
+            d = np.arctan2(p[1] - ay, p[0] - ax) - np.radians(yaw + a)
+            out.append(((d + np.pi) % (2 * np.pi) - np.pi) / sg)
+        return np.array(out)
+
+    return 2.0 * min((least_squares(res, x0) for x0 in ([0, 0], [1, 1], [-1, 1], [0, 2], [0, -2])),
+                     key=lambda z: z.cost).cost
+
+
+def self_calibrated_sigma_deg(per_point: list[dict[str, float]]) -> float:
+    """The bearing sigma scale s at which the routers' bearings of each point agree as they should: the median
+    chi-square of the three-bearing intersections (1 degree of freedom) equals chi2(1)'s median, 0.455. The chi-square
+    scales as 1/s^2 (the intersection itself does not depend on a common s), so one evaluation at s = 1 deg suffices.
+    Uses the bearings only, never the surveyed truth."""
+    c = np.array([chi2_intersection(p, 1.0) for p in per_point])
+    return float(np.sqrt(np.median(c) / 0.455))
+
+
 @dataclass
 class Result:
     name: str
@@ -73,6 +103,7 @@ class Result:
     pos_err_m: list = field(default_factory=list)             # per point
     z_by_router: dict = field(default_factory=dict)           # per router: err/sigma of every frame
     inside_2sigma: list = field(default_factory=list)         # per point
+    per_point_aoa: list = field(default_factory=list)         # per point: {router: median AoA (deg)}
 
     def row(self) -> str:
         a, p = np.abs(self.aoa_err_deg), np.asarray(self.pos_err_m)
@@ -122,6 +153,7 @@ def run_wiros(name: str, root: Path, tmp: Path, truth, array: Path, aps: Path, c
     res = Result(name)
     for point, xy in sorted(truth.items()):
         files = []
+        res.per_point_aoa.append({})
         for ap in ROUTERS:
             out = tmp / f"{name}_{ap}_{point}.csv"
             wiros("bearings", root / "captures" / f"D1_CSI_2G_20M_{ap}_tr{point}.pcap", "--array", array,
@@ -129,6 +161,7 @@ def run_wiros(name: str, root: Path, tmp: Path, truth, array: Path, aps: Path, c
             b = read_bearings_csv(out)
             truth_deg = true_aoa_deg(ap, xy)
             aoa = np.array([x.aoa_deg for x in b])
+            res.per_point_aoa[-1][ap] = float(np.median(aoa))
             res.aoa_err_deg.append(float(wrap_deg(np.median(aoa) - truth_deg)))
             res.z_by_router.setdefault(ap, []).extend(wrap_deg(aoa - truth_deg) / np.array([x.sigma_aoa_deg
                                                                                               for x in b]))
@@ -217,8 +250,10 @@ def main() -> int:
         for spec in tqdm(configs, desc="configs", disable=None):
             name, _, flags = spec.partition("=")
             bflags, _, lflags = flags.partition("|")
-            rows.append(run_wiros(name, root, tmp, truth, array, aps, cals, bflags.split(), lflags.split()).row())
-            print(rows[-1], flush=True)
+            res = run_wiros(name, root, tmp, truth, array, aps, cals, bflags.split(), lflags.split())
+            rows.append(res.row())
+            print(rows[-1], f"(self-calibrated sigma scale from router agreement: "
+                            f"{self_calibrated_sigma_deg(res.per_point_aoa):.1f} deg)", flush=True)
     print(HEADER)
     print("\n".join(rows))
     return 0

@@ -12,9 +12,9 @@ window cost aoa_only ~8° on the simulated drive), so ``wiros bearings`` default
 Sigma and bandwidth: the estimators' sigma model (``calibrated_sigma``) was fitted at 80 MHz. At lower bandwidth
 reflections arriving within ~c/B of the direct path (15 m at 20 MHz) cannot be separated on the range axis and
 bias the angle by a few degrees, coherently over seconds. The pipeline adds that unresolved-multipath floor in
-quadrature, ``σ² = σ_est² + f(B)²``, with ``f`` from :data:`MULTIPATH_FLOOR_DEG` (fitted by
-bench/bench_sigma_floor.py on simulated scenes with walls so that std(err/σ) ≈ 1; ``multipath_floor=False`` turns
-it off).
+quadrature, ``σ² = σ_est² + f(B)²``, with ``f`` from :data:`MULTIPATH_FLOOR_DEG` (20 MHz: self-calibrated on real
+captures; 40 MHz: fitted by bench/bench_sigma_floor.py on simulated scenes with walls so that std(err/σ) ≈ 1;
+``sigma_floor_deg`` overrides it, ``multipath_floor=False`` turns it off).
 
 Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
 
@@ -39,11 +39,15 @@ from wiros.bearing.preprocess import Prepared, preprocess
 from wiros.bearing.types import Bearing
 
 
-# bandwidth (MHz) -> unresolved-multipath sigma floor (deg): the robust fit (1.4826·MAD of err/σ = 1) of
-# bench/bench_sigma_floor.py on the slam, kidnapped, iot and enterprise scenes (bench/RESULTS.md "Bearing sigma
-# floor vs bandwidth").
+# bandwidth (MHz) -> unresolved-multipath sigma floor (deg).
+# 20 MHz: 13.0, from real captures (bench/bench_real.py, muTrack campaign, 3 RT-AC86U in a furnished room): the
+#   scale at which the three routers' bearings of each point agree as a chi-square says (median chi2(1) = 0.455),
+#   self-calibrated from the data without the surveyed truth; the simulator's scenes gave 6.2, half the real value
+#   (bench/RESULTS.md "Real captures").
+# 40 MHz: the robust fit (1.4826·MAD of err/σ = 1) of bench/bench_sigma_floor.py on the slam, kidnapped, iot and
+#   enterprise scenes (bench/RESULTS.md "Bearing sigma floor vs bandwidth"); no real 40 MHz data yet.
 # 80 MHz and up: none, the estimators' sigma model is fitted there (bench/RESULTS.md "Bearing estimators").
-MULTIPATH_FLOOR_DEG: dict[int, float] = {20: 6.2, 40: 5.7, 80: 0.0, 160: 0.0}
+MULTIPATH_FLOOR_DEG: dict[int, float] = {20: 13.0, 40: 5.7, 80: 0.0, 160: 0.0}
 
 
 def multipath_floor_rad(bw_mhz: int) -> float:
@@ -77,7 +81,8 @@ class BearingPipeline:
                  rssi_threshold_dbm: float = -65.0, window: int = 10, window_s: float = 2.0,
                  max_transmitters: int = 256, ttl_s: float = 30.0, tx_array: ArrayGeometry | None = None,
                  grid: Grid | None = None, with_profile: bool = False, require_calibration: bool = False,
-                 monitor=None, multipath_floor: bool = True, **estimator_options) -> None:
+                 monitor=None, multipath_floor: bool = True, sigma_floor_deg: float | None = None,
+                 **estimator_options) -> None:
         self.array = array
         self.algorithm = algorithm
         if algorithm == "aod" and tx_array is not None:
@@ -93,6 +98,7 @@ class BearingPipeline:
         self.with_profile = bool(with_profile)
         self.require_calibration = bool(require_calibration)
         self.multipath_floor = bool(multipath_floor)   # add MULTIPATH_FLOOR_DEG[bw] to sigma in quadrature
+        self.sigma_floor_rad = None if sigma_floor_deg is None else float(np.deg2rad(sigma_floor_deg))   # override
         self.monitor = monitor           # optional wiros.bearing.stale.CalibrationMonitor, fed calibrated frames
         self.newly_stale: deque = deque(maxlen=64)   # keys the monitor flagged stale (callers pop them)
         self.drops: Counter = Counter()
@@ -195,7 +201,8 @@ class BearingPipeline:
         self.n_out += 1
         sigma = float(est.sigma_aoa_rad)
         if self.multipath_floor:
-            sigma = float(min(np.pi, np.hypot(sigma, multipath_floor_rad(int(frame.bw_mhz)))))
+            floor = multipath_floor_rad(int(frame.bw_mhz)) if self.sigma_floor_rad is None else self.sigma_floor_rad
+            sigma = float(min(np.pi, np.hypot(sigma, floor)))
         return Bearing(t, rx_id, str(getattr(frame, "txmac", getattr(frame, "tx_mac", ""))).lower(), int(frame.chan),
                        int(frame.bw_mhz), float(rssi), float(est.aoa_rad), aod, sigma,
                        sigma_aod, self.algorithm, p.calibrated, int(getattr(frame, "seq", 0)), est.profile)

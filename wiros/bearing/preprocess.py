@@ -8,11 +8,13 @@ Steps (``preprocess``), in order:
    them. Missing chains are *excluded* (their indices are carried in ``rx_chains``), never used as zeros;
 3. Broadcom sub-band rotation correction (:func:`wiros.csi.channels.correct_subband_rotation`);
 4. data-subcarrier selection (:func:`subcarrier_layout` ``data_index``);
-5. sampling-time-offset removal: one linear phase across subcarriers *common to all chains* (inter-antenna phase and
-   therefore AoA is untouched). The slope is the angle of the lag-one autocorrelation over adjacent subcarriers
-   summed over all chains (PHY-status positions excluded), so no phase unwrapping is needed and wrapping cannot break
-   it; the delay it removes is the
-   power-weighted mean delay, so relative path lengths of the direct path can be slightly negative;
+5. sampling-time-offset removal: one linear phase across subcarriers *common to all receive chains* (inter-antenna
+   phase and therefore AoA is untouched), **per transmit stream**: a phone's second stream carries a cyclic shift
+   (802.11 CSD, up to 400 ns = 120 m), which a delay common to all streams would leave in, pushing that stream's
+   direct path off the range grid (found on the real WiROS recording). The slope is the angle of the lag-one
+   autocorrelation over adjacent subcarriers summed over the chains (PHY-status positions excluded), so no phase
+   unwrapping is needed and wrapping cannot break it; the delay it removes is the power-weighted mean delay, so
+   relative path lengths of the direct path can be slightly negative;
 6. PHY-status words: the firmware overwrites subcarrier +2 (40/80 MHz) or +28 (20 MHz) with PhyRxStatus. At 40/80
    MHz subcarrier +2 is *interpolated* (complex linear, after step 5 so the phase is nearly flat) from its data
    neighbours −2 and +3; at 20 MHz +28 is the band edge with no upper neighbour, so ±28 are *dropped* (keeping the
@@ -107,19 +109,19 @@ def select_chains(valid: np.ndarray, csi: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def remove_sto(csi: np.ndarray, k: np.ndarray, exclude: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """Remove the common linear phase across subcarriers; returns (csi, removed delay in seconds).
+    """Remove the linear phase across subcarriers common to all receive chains, per transmit stream (``csi`` is
+    ``(n_sub, n_rx, n_tx)``); returns (csi, removed delay of the strongest stream in seconds).
     ``exclude``: positions (into k) not to use, e.g. the PHY-status words (arbitrary values that would otherwise
     dominate the lag product)."""
     adjacent = np.flatnonzero(np.diff(k) == 1)
     if exclude is not None and np.size(exclude):
         bad = np.isin(adjacent, exclude) | np.isin(adjacent + 1, exclude)
         adjacent = adjacent[~bad]
-    lag = np.vdot(csi[adjacent].ravel(), csi[adjacent + 1].ravel())   # Σ conj(h_k) h_{k+1}
-    if lag == 0:
-        return csi, 0.0
-    tau_s = -np.angle(lag) / (2.0 * np.pi * SUBCARRIER_SPACING_HZ)
-    ramp = np.exp(2j * np.pi * k * SUBCARRIER_SPACING_HZ * tau_s)
-    return csi * ramp[:, None, None], float(tau_s)
+    lag = np.einsum("kmt,kmt->t", np.conj(csi[adjacent]), csi[adjacent + 1])   # Σ conj(h_k) h_{k+1} per stream
+    tau_s = np.where(lag != 0, -np.angle(lag) / (2.0 * np.pi * SUBCARRIER_SPACING_HZ), 0.0)
+    ramp = np.exp(2j * np.pi * SUBCARRIER_SPACING_HZ * np.outer(k, tau_s))             # (n_sub, n_tx)
+    strongest = int(np.argmax(np.abs(lag))) if lag.size else 0
+    return csi * ramp[:, None, :], float(tau_s[strongest]) if lag.size else 0.0
 
 
 def preprocess(frame, calibration=None, apply_sto: bool = True, rx_allowed: np.ndarray | None = None) -> Prepared:

@@ -19,6 +19,9 @@ def register(sub) -> None:
     p.add_argument("--mac", action="append", default=[], help="only these transmitter MACs")
     p.add_argument("--start-s", type=float, default=None, help="only frames from this capture time on (s)")
     p.add_argument("--end-s", type=float, default=None, help="only frames up to this capture time (s)")
+    p.add_argument("--sigma-floor-deg", type=float, default=None,
+                   help="multipath sigma floor added in quadrature (default: per bandwidth, 13 deg at 20 MHz from "
+                        "real rooms; see wiros.bearing.pipeline.MULTIPATH_FLOOR_DEG)")
     p.add_argument("--rx-id", default=None,
                    help="receiver id of every frame (default: from the capture: nexmon datagrams all come from "
                         "10.10.10.10, so name the router when merging several routers' captures)")
@@ -42,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     array = load_array(args.array)
     store = CalibrationStore.from_paths(args.calibration) if args.calibration else None
     pipe = BearingPipeline(array, args.algo, store, rssi_threshold_dbm=args.rssi_threshold, window=args.window,
-                           tx_array=load_array(args.tx_array) if args.tx_array else None)
+                           tx_array=load_array(args.tx_array) if args.tx_array else None,
+                           sigma_floor_deg=args.sigma_floor_deg)
     macs = {m.lower() for m in args.mac}
     bearings = []
     n_read = 0
