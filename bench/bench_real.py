@@ -104,6 +104,8 @@ class Result:
     z_by_router: dict = field(default_factory=dict)           # per router: err/sigma of every frame
     inside_2sigma: list = field(default_factory=list)         # per point
     per_point_aoa: list = field(default_factory=list)         # per point: {router: median AoA (deg)}
+    err_by_router: dict = field(default_factory=dict)         # per router: signed error of every frame (deg)
+    estimates: list = field(default_factory=list)             # per point: (truth xy, estimate xy, covariance)
 
     def row(self) -> str:
         a, p = np.abs(self.aoa_err_deg), np.asarray(self.pos_err_m)
@@ -163,6 +165,7 @@ def run_wiros(name: str, root: Path, tmp: Path, truth, array: Path, aps: Path, c
             aoa = np.array([x.aoa_deg for x in b])
             res.per_point_aoa[-1][ap] = float(np.median(aoa))
             res.aoa_err_deg.append(float(wrap_deg(np.median(aoa) - truth_deg)))
+            res.err_by_router.setdefault(ap, []).extend(wrap_deg(aoa - truth_deg))
             res.z_by_router.setdefault(ap, []).extend(wrap_deg(aoa - truth_deg) / np.array([x.sigma_aoa_deg
                                                                                               for x in b]))
             files += ["--bearings", out]
@@ -177,7 +180,53 @@ def run_wiros(name: str, root: Path, tmp: Path, truth, array: Path, aps: Path, c
         d = est - np.asarray(xy)
         res.pos_err_m.append(float(np.linalg.norm(d)))
         res.inside_2sigma.append(bool(d @ np.linalg.solve(cov, d) <= 4.0))
+        res.estimates.append((np.asarray(xy, float), est, cov))
     return res
+
+
+def plot(res: Result, out_dir: Path) -> list[Path]:
+    """Bearing-error CDF per router and the map (truth, estimates, 2-sigma ellipses) of one configuration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse, Rectangle
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for ap in ROUTERS:
+        e = np.sort(np.abs(res.err_by_router[ap]))
+        ax.plot(e, np.arange(1, e.size + 1) / e.size, label=f"{ap} ({e.size} frames)")
+    e = np.sort(np.abs(res.aoa_err_deg))
+    ax.plot(e, np.arange(1, e.size + 1) / e.size, "k--", label="per (point, router) median")
+    ax.set_xscale("symlog", linthresh=1.0), ax.set_xlim(0, 180), ax.grid(True, alpha=0.3)
+    ax.set_xlabel("|AoA error| (deg)"), ax.set_ylabel("CDF"), ax.legend(fontsize=8)
+    ax.set_title(f"real captures, {res.name}", fontsize=9)
+    fig.tight_layout()
+    cdf = out_dir / "real_bearing_cdf.png"
+    fig.savefig(cdf, dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(4.6, 5.8))
+    ax.add_patch(Rectangle((-2.675, -3.625), 5.35, 7.25, fill=False, color="0.4"))
+    for ap, ((x, y), yaw) in AP_POSES.items():
+        ax.plot(x, y, "s", color="k", ms=7)
+        ax.annotate(ap, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.arrow(x, y, 0.4 * np.cos(np.radians(yaw)), 0.4 * np.sin(np.radians(yaw)), head_width=0.08, color="k")
+    for i, (t, e, cov) in enumerate(res.estimates):
+        lam, vec = np.linalg.eigh(cov)
+        ang = np.degrees(np.arctan2(vec[1, 1], vec[0, 1]))
+        ax.add_patch(Ellipse(e, 4 * np.sqrt(lam[1]), 4 * np.sqrt(lam[0]), angle=ang, fill=False, color="tab:blue",
+                             alpha=0.6, lw=0.8))
+        ax.plot([t[0], e[0]], [t[1], e[1]], color="0.6", lw=0.7)
+        ax.plot(*t, "o", color="tab:green", ms=4, label="surveyed" if i == 0 else None)
+        ax.plot(*e, "x", color="tab:blue", ms=5, label="wiros localize (2-sigma)" if i == 0 else None)
+    ax.set_aspect("equal"), ax.set_xlim(-3.2, 3.2), ax.set_ylim(-4.1, 4.1), ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="upper center"), ax.set_title(f"16 points, {res.name}", fontsize=9)
+    fig.tight_layout()
+    mp = out_dir / "real_map.png"
+    fig.savefig(mp, dpi=110)
+    plt.close(fig)
+    return [cdf, mp]
 
 
 def beamscan_aoa_deg(frames, cal, positions_m: np.ndarray) -> np.ndarray:
@@ -232,6 +281,7 @@ def main() -> int:
     ap.add_argument("--config", action="append", default=[],
                     help="NAME=bearings flags|localize flags, e.g. 'full_svd=--algo full_svd|--associate time'")
     ap.add_argument("--no-beamscan", action="store_true")
+    ap.add_argument("--plots", default=None, metavar="DIR", help="write the CDF and map figures of the last config")
     args = ap.parse_args()
     root = data_dir(args.data)
     if not (root / "truth_dev.csv").exists():
@@ -252,6 +302,8 @@ def main() -> int:
             bflags, _, lflags = flags.partition("|")
             res = run_wiros(name, root, tmp, truth, array, aps, cals, bflags.split(), lflags.split())
             rows.append(res.row())
+            if args.plots and spec == configs[-1]:
+                print("figures:", *plot(res, Path(args.plots)))
             print(rows[-1], f"(self-calibrated sigma scale from router agreement: "
                             f"{self_calibrated_sigma_deg(res.per_point_aoa):.1f} deg)", flush=True)
     print(HEADER)

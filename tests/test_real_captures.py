@@ -251,3 +251,42 @@ def test_bearings_csv_with_nan_rssi_and_empty_sigma_is_read(tmp_path):
         csv.writer(fh).writerows(rows)
     with pytest.raises(InputFileError, match="aoa_deg"):
         read_bearings_csv(path)
+
+
+def test_cli_chain_decode_import_bearings_localize_on_the_campaign(tmp_path):
+    """decode -> calibrate (import) -> bearings -> localize on real development captures, no edits between steps;
+    three unsynchronised routers of one static phone, associated by sequence number."""
+    import yaml
+
+    root = data_file(f"{CAMPAIGN}/truth_dev.csv").parent
+    offsets = {r["ap_id"]: r for r in csv.DictReader(open(root / "calibration" / "phase_offsets_tr1.csv"))}
+    poses = {"AP2": ([2.675, 0.0], 180.0), "AP3": ([-2.675, 0.0], 0.0), "AP5": ([0.0, -3.625], 90.0)}
+    arr = _array_yaml(tmp_path)
+    aps = tmp_path / "aps.yaml"
+    aps.write_text(yaml.safe_dump({"aps": [{"id": ap, "rx_id": ap, "position": xy, "yaw_deg": yaw, "array": str(arr)}
+                                           for ap, (xy, yaw) in poses.items()]}))
+    point = 10
+    bearings = []
+    for ap in poses:
+        npz, cal, out = tmp_path / f"{ap}.npz", tmp_path / f"{ap}.wcal.npz", tmp_path / f"{ap}.csv"
+        r = _wiros("decode", root / "captures" / f"D1_CSI_2G_20M_{ap}_tr{point}.pcap", "--rx-id", ap, "--out", npz)
+        assert r.returncode == 0, r.stderr
+        o = offsets[ap]
+        r = _wiros("calibrate", "--import-phase", f"0:{o['core0_rad']},1:{o['core1_rad']},3:{o['core3_rad']}",
+                   "--rx-id", ap, "--chan", "6", "--bw", "20", "--array", arr, "--out", cal)
+        assert r.returncode == 0, r.stderr
+        r = _wiros("bearings", npz, "--array", arr, "--calibration", cal, "--out", out)
+        assert r.returncode == 0, r.stderr
+        rows = read_bearings_csv(out)
+        assert rows and all(b.calibrated and b.rx_id == ap and np.isnan(b.rssi_dbm) for b in rows)
+        bearings += ["--bearings", out]
+    fixes, summary = tmp_path / "fixes.csv", tmp_path / "summary.csv"
+    r = _wiros("localize", "--aps", aps, *bearings, "--out", fixes, "--summary", summary)
+    assert r.returncode == 0, r.stderr
+    assert "association seq" in r.stdout                    # the routers' clocks differ: matched by sequence number
+    rows = list(csv.DictReader(open(fixes)))
+    assert len(rows) >= 20 and all(int(x["n_aps"]) >= 2 and float(x["cov_xx"]) > 0 for x in rows)
+    (s,) = list(csv.DictReader(open(summary)))
+    truth = {int(r["trace"]): (float(r["x"]), float(r["y"])) for r in csv.DictReader(open(root / "truth_dev.csv"))}
+    err = np.hypot(float(s["x"]) - truth[point][0], float(s["y"]) - truth[point][1])
+    assert err < 1.0 and float(s["ellipse_a_m"]) > 0                        # point 10: ~0.4 m (bench/RESULTS.md)

@@ -1,0 +1,43 @@
+"""The CLI starts at once: building the parser (``wiros --help``, ``wiros COMMAND --help``) imports no heavy
+dependency; each subcommand imports what it needs when it runs (bench/RESULTS.md "CLI start-up")."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("numpy", "scipy", "rosbags", "gtsam", "rclpy", "matplotlib", "yaml", "tqdm", "paramiko")
+COMMANDS = ("bag", "bearings", "calibrate", "convert", "decode", "demo", "iot-map", "launch", "localize", "router",
+            "sim", "slam", "verify")
+
+PROBE = """
+import sys
+from wiros.cli import main
+try:
+    main({argv!r})
+except SystemExit:
+    pass
+heavy = sorted({{m.split('.')[0] for m in sys.modules}} & set({heavy!r}))
+sim = sorted(m for m in sys.modules if m.startswith('wiros.sim.') and m != 'wiros.sim.router_args')
+print(repr((heavy, sim)))
+"""
+
+
+def _loaded(argv: list[str]) -> tuple[list[str], list[str]]:
+    out = subprocess.run([sys.executable, "-c", PROBE.format(argv=argv, heavy=HEAVY)], capture_output=True,
+                         text=True, timeout=60, check=True).stdout
+    return eval(out.strip().splitlines()[-1])                                   # noqa: S307 - our own probe
+
+
+@pytest.mark.parametrize("argv", [["--help"], *[[c, "--help"] for c in COMMANDS]], ids=lambda a: " ".join(a))
+def test_help_imports_no_heavy_dependency(argv):
+    heavy, sim = _loaded(argv)
+    assert heavy == [] and sim == [], f"wiros {' '.join(argv)} imported {heavy + sim}"
+
+
+def test_the_probe_sees_a_heavy_import():
+    """The guard can fail: running a real subcommand does import numpy."""
+    heavy, _ = _loaded(["decode", "/nonexistent.pcap", "--out", "/tmp/x.npz"])
+    assert "numpy" in heavy
