@@ -31,19 +31,23 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from wiros.csi.channels import Chanspec, decode_chanspec, nfft_for_bw, phy_status_k
+from wiros.csi.chips import CHIP_IDS, CHIPS  # noqa: F401  (CHIPS re-exported)
 from wiros.csi.errors import (BadChanspec, BadCoreStream, BadMagic, LengthMismatch, OversizedDatagram, TruncatedDatagram,
                               UnknownChip)
+
+if TYPE_CHECKING:
+    from wiros.csi.pcap import UdpRecords
 
 HEADER_BYTES = 18
 MAX_NFFT = 256
 MAX_PAYLOAD_BYTES = HEADER_BYTES + 4 * MAX_NFFT
 NEXMON_UDP_PORT = 5500
 
-from wiros.csi.chips import CHIP_IDS, CHIPS  # noqa: E402  (re-exported)
 _FLOAT_FORMAT = {"4366c0": (12, 6), "4358": (9, 5)}   # (nman incl. sign, nexp)
 _AUTOSCALE_NBITS = 10
 _WIROS_EXP_OFFSET = 23
