@@ -234,10 +234,10 @@ def run(args: argparse.Namespace) -> dict:
             params.write_text(json.dumps({"/**": {"ros__parameters": dict(
                 configure_router=False, router_address=addr, udp_bind_address="127.0.0.1", udp_port=port,
                 udp_rcvbuf_bytes=args.rcvbuf, channel=36, bw=80, status_period_s=1.0)}}))
-            nodes.append(kids.start("csi_node", [sys.executable, "-m", "wiros.csi.node", "--ros-args", "-r",
+            nodes.append(kids.start("csi_node", [sys.executable, "-m", "wiros.ros.csi_node", "--ros-args", "-r",
                                                  f"__ns:=/r{i + 1}", "-r", "csi:=/csi", "--params-file", str(params)],
                                     env, tmp / f"csi{i + 1}.log"))
-        kids.start("bearing_node", [sys.executable, "-m", "wiros.bearing.node", "--ros-args", "-r", "csi:=/csi",
+        kids.start("bearing_node", [sys.executable, "-m", "wiros.ros.bearing_node", "--ros-args", "-r", "csi:=/csi",
                                     "-r", "bearing:=/bearing", "-p", "publish_profile:=false",
                                     "-p", "publish_channel:=false", "-p", "publish_marker:=false",
                                     "-p", f"algorithm:={args.algorithm}", "-p", "window:=1",

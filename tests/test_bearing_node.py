@@ -71,7 +71,7 @@ def setup(tmp_path_factory):
 
 
 def _run_node(params: dict[str, str]):
-    args = ["python", "-m", "wiros.bearing.node", "--ros-args"]
+    args = ["python", "-m", "wiros.ros.bearing_node", "--ros-args"]
     for k, v in params.items():
         args += ["-p", f"{k}:={v}"]
     return spawn_ros_process(args)
@@ -182,7 +182,7 @@ def test_invalid_parameters_exit_2():
 
 
 def test_params_file_lists_every_parameter_with_its_default():
-    from wiros.bearing.node import PARAMETERS
+    from wiros.ros.bearing_node import PARAMETERS
 
     data = yaml.safe_load(CONFIG.read_text())
     params = data["/**"]["ros__parameters"]

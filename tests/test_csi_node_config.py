@@ -10,7 +10,7 @@ import yaml
 pytest.importorskip("rclpy")
 pytest.importorskip("rf_msgs.msg", reason="rf_msgs is not built (make setup)")
 
-from wiros.csi.node import PARAMETERS, PASSWORD_ENV, validate_config  # noqa: E402
+from wiros.ros.csi_node import PARAMETERS, PASSWORD_ENV, validate_config  # noqa: E402
 from wiros.errors import ParameterError  # noqa: E402
 
 YAML = Path(__file__).resolve().parents[1] / "wiros" / "config" / "csi_node.yaml"

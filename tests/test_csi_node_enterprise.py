@@ -58,7 +58,7 @@ def run_corridor(factory, spawn, tmp_path: Path, ssh: str) -> list:
                   reconfigure_after_s=0.0, retry_base_delay_s=0.2)
     path = tmp_path / "enterprise.yaml"
     path.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
-    proc = spawn(["python", "-m", "wiros.csi.node", "--ros-args", "-r", "__ns:=/robot", "--params-file", str(path)],
+    proc = spawn(["python", "-m", "wiros.ros.csi_node", "--ros-args", "-r", "__ns:=/robot", "--params-file", str(path)],
                  {"RCUTILS_LOGGING_USE_STDOUT": "1"})
     wait_for_line(proc, "listening on UDP", timeout_s=30)
     with ros_test_node("enterprise_test") as node:

@@ -1,6 +1,6 @@
 """csi_node end to end: the node in its own process, virtual routers behind a REAL sshd on loopback, DDS on loopback.
 
-Each test starts virtual router processes (tests/sshd_fixture.py) and ``python -m wiros.csi.node`` with a params
+Each test starts virtual router processes (tests/sshd_fixture.py) and ``python -m wiros.ros.csi_node`` with a params
 file, and observes the node only through its topics and its service (plus the router's control socket to check
 what the router really did). Skips with the reason when sshd cannot run here or rf_msgs is not built.
 """
@@ -55,7 +55,7 @@ def node_params(tmp: Path, router, udp_port: int, **extra) -> Path:
 
 
 def start_node(spawn, params: Path, ns: str):
-    proc = spawn(["python", "-m", "wiros.csi.node", "--ros-args", "-r", f"__ns:={ns}", "--params-file", str(params)],
+    proc = spawn(["python", "-m", "wiros.ros.csi_node", "--ros-args", "-r", f"__ns:={ns}", "--params-file", str(params)],
                  {"RCUTILS_LOGGING_USE_STDOUT": "1"})
     wait_for_line(proc, "listening on UDP", timeout_s=30)
     return proc
@@ -200,7 +200,7 @@ def test_injection_in_string_parameters_rejected(virtual_router_factory, ros_pro
             if param == "beacon_mac":
                 extra["beacon_period_ms"] = 100
             params = node_params(tmp_path, router, port, **extra)
-            proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "--params-file", str(params)])
+            proc = ros_processes(["python", "-m", "wiros.ros.csi_node", "--ros-args", "--params-file", str(params)])
             rc = proc.wait(timeout=30)
             err = proc.stderr.read()
             assert rc == 2 and "invalid configuration" in err, (param, payload, rc, err[-1000:])
@@ -229,7 +229,7 @@ def test_password_auth_never_logged_or_on_command_line(virtual_router_factory, r
     (router,) = virtual_router_factory(1, ssh="paramiko", udp_dest=("127.0.0.1", port),
                                        extra=["--ssh-password", secret])   # the test router's own CLI only
     params = node_params(tmp_path, router, port, ssh_key_file="")
-    proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "-r", "__ns:=/rp", "--params-file",
+    proc = ros_processes(["python", "-m", "wiros.ros.csi_node", "--ros-args", "-r", "__ns:=/rp", "--params-file",
                           str(params)], {"RCUTILS_LOGGING_USE_STDOUT": "1", "WIROS_SSH_PASSWORD": secret})
     wait_for_line(proc, "listening on UDP", timeout_s=30)
     with ros_test_node("csi_node_test_pw") as node:

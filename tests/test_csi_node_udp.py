@@ -32,7 +32,7 @@ def test_fuzzed_and_foreign_datagrams_counted_node_survives(ros_processes, tmp_p
     params.write_text(yaml.safe_dump({"/**": {"ros__parameters": dict(
         configure_router=False, router_address=ROUTER, udp_bind_address="127.0.0.1", udp_port=port,
         channel=36, bw=20, frame_timeout_s=0.05)}}))
-    proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "-r", "__ns:=/fz", "--params-file",
+    proc = ros_processes(["python", "-m", "wiros.ros.csi_node", "--ros-args", "-r", "__ns:=/fz", "--params-file",
                           str(params)], {"RCUTILS_LOGGING_USE_STDOUT": "1"})
     wait_for_line(proc, "listening on UDP", timeout_s=30)
     rng = random.Random(7)

@@ -302,13 +302,13 @@ def test_output_is_prefixed_multiplexed_and_logged(tmp_path):
 
 def test_node_command_line(tmp_path):
     cfg = parse_config(config([{"name": "csi", "node": {
-        "module": "wiros.csi.node", "namespace": "ap1", "name": "csi_ap1",
+        "module": "wiros.ros.csi_node", "namespace": "ap1", "name": "csi_ap1",
         "parameters": [{"channel": 36, "mac_filter": "02:00:*:*:*:*"}, "extra.yaml"],
         "remappings": {"csi": "/ap1/csi_raw"}, "ros_args": ["--log-level", "warn"]}}]),
         "m.yaml", config_dir=tmp_path)
     (tmp_path / "extra.yaml").write_text("{}\n")
     argv = build_command(cfg.processes[0], cfg, tmp_path / "run")
-    assert argv[:3] == [PY, "-m", "wiros.csi.node"]
+    assert argv[:3] == [PY, "-m", "wiros.ros.csi_node"]
     i = argv.index("--ros-args")
     assert argv[i + 1:i + 5] == ["-r", "__ns:=/ap1", "-r", "__node:=csi_ap1"]
     files = [argv[j + 1] for j, a in enumerate(argv) if a == "--params-file"]

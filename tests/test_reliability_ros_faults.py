@@ -101,7 +101,7 @@ def test_router_reboot_mid_stream_reconnects_and_flags_stale_calibration(virtual
 
         bstat: list = []
         node.create_subscription(CsiStatus, "/rb/bearing/status", bstat.append, 10)
-        bproc = ros_processes(["python", "-m", "wiros.bearing.node", "--ros-args", "-r", "__ns:=/rb/bearing",
+        bproc = ros_processes(["python", "-m", "wiros.ros.bearing_node", "--ros-args", "-r", "__ns:=/rb/bearing",
                                "-r", "csi:=/rb/csi", "-p", f"calibration:={cal_dir}", "-p", "window:=1",
                                "-p", "rssi_threshold_dbm:=-100.0", "-p", "publish_profile:=false",
                                "-p", "publish_channel:=false", "-p", "publish_marker:=false",

@@ -126,7 +126,7 @@ def test_configure_csi_service_fields_refused_valid_request_reaches_shell(shell_
         known_hosts_file=shell_sshd["known_hosts"], udp_bind_address="127.0.0.1", udp_port=udp_port,
         channel=157, bw=80, retry_attempts=1, ssh_command_timeout_s=10.0, service_timeout_s=20.0)}}))
     marker = tmp_path / "pwned-service"
-    proc = spawn_ros_process(["python", "-m", "wiros.csi.node", "--ros-args", "-r", "__ns:=/si", "--params-file",
+    proc = spawn_ros_process(["python", "-m", "wiros.ros.csi_node", "--ros-args", "-r", "__ns:=/si", "--params-file",
                               str(params)], {"RCUTILS_LOGGING_USE_STDOUT": "1"})
     try:
         wait_for_line(proc, "listening on UDP", timeout_s=30)

@@ -70,7 +70,7 @@ def _start_node(virtual_router_factory, ros_processes, tmp_path: Path, source: s
                                        extra=["--ssh-password", SECRET])
     env, extra = _run_env(tmp_path, source, password)
     params = node_params(tmp_path, router, port, **extra)
-    proc = ros_processes(["python", "-m", "wiros.csi.node", "--ros-args", "-r", f"__ns:={ns}", "--params-file",
+    proc = ros_processes(["python", "-m", "wiros.ros.csi_node", "--ros-args", "-r", f"__ns:={ns}", "--params-file",
                           str(params)], env)
     wait_for_line(proc, "listening on UDP", timeout_s=30)
     return proc

@@ -10,7 +10,9 @@ Layers (data flows down, nothing imports upward):
 - :mod:`wiros.factors`     GTSAM bearing factors
 - ``apps/``                kidnapped (localizer), slam (iSAM2 back end), iot_mapping
 
-None of these import rclpy; ROS nodes live in ``*/node.py`` modules and are thin adapters.
+None of these import rclpy or :mod:`wiros.ros`; the ROS layer is :mod:`wiros.ros` (the csi and bearing nodes,
+message conversion, the node runtime) and the apps' ``node.py`` modules, thin adapters around the same functions
+(enforced by tests/test_import_layers.py).
 """
 
 __version__ = "0.1.0"

@@ -1,6 +1,6 @@
 # wiros bearing_node parameters (ROS 2 params-file format). Every parameter, with its default.
 #   ros2 run wiros_bearing bearing_node --ros-args --params-file bearing_node.yaml
-#   python -m wiros.bearing.node --ros-args -r __ns:=/router1 --params-file bearing_node.yaml   # one node per receiver
+#   python -m wiros.ros.bearing_node --ros-args -r __ns:=/router1 --params-file bearing_node.yaml   # one node per receiver
 # Types are fixed by the defaults: write floats with a decimal point (window_s: 2.0, not 2).
 # Invalid values: the node logs why and exits with status 2.
 # Subscribes csi (rf_msgs/Wifi). Publishes bearing (rf_msgs/Bearing), bearing_estimate (rf_msgs/BearingEstimate),

@@ -1,6 +1,6 @@
 # wiros csi_node parameters (ROS 2 params-file format). Every parameter, with its default.
 #   ros2 run wiros_csi csi_node --ros-args --params-file csi_node.yaml
-#   python -m wiros.csi.node --ros-args -r __ns:=/router1 --params-file csi_node.yaml   # one node per router
+#   python -m wiros.ros.csi_node --ros-args -r __ns:=/router1 --params-file csi_node.yaml   # one node per router
 # Types are fixed by the defaults: write floats with a decimal point (scan_period_s: 5.0, not 5).
 # Invalid values: the node logs why and exits with status 2. Publishes csi, rssi, status, aps, channel_switch;
 # serves configure_csi (all relative to the node's namespace).

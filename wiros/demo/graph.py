@@ -21,7 +21,7 @@ from wiros.demo.source import KIDNAP_ENV
 from wiros.errors import ParameterError
 
 # node key -> (python module, what it is)
-NODE_MODULES = {"csi": "wiros.csi.node", "bearing": "wiros.bearing.node", "slam": "wiros_slam.node",
+NODE_MODULES = {"csi": "wiros.ros.csi_node", "bearing": "wiros.ros.bearing_node", "slam": "wiros_slam.node",
                 "localizer": "kidnapped.node", "iot": "iot_mapping.node"}
 
 

@@ -21,7 +21,7 @@ Schema (every key but ``processes`` and a process's ``name`` + command is option
         stop_signal: SIGINT
       - name: csi_ap1
         node:
-          executable: csi_node       # console script (venv bin first, then PATH); or module: wiros.csi.node
+          executable: csi_node       # console script (venv bin first, then PATH); or module: wiros.ros.csi_node
           namespace: /ap1
           name: csi                  # node name override
           parameters: {channel: 36}  # a mapping, a params-file path, or a list of both
