@@ -7,7 +7,7 @@ STAMPS   := $(VENV)/.wiros-stamps
 MSG_PKG  := msgs/rf_msgs
 MSG_SRCS := $(shell find $(MSG_PKG) -type f -not -name '*~' 2>/dev/null)
 
-.PHONY: setup sysdeps venv deps msgs ament sshd test demo clean-stamps
+.PHONY: setup sysdeps venv deps msgs ament sshd test lint demo clean-stamps
 .DEFAULT_GOAL := setup
 # the steps build on each other (sysdeps before the venv, deps before msgs); keep them in order under -j
 .NOTPARALLEL:
@@ -48,8 +48,12 @@ sshd:
 	    echo "sshd: /usr/sbin/sshd missing and not root (or no apt-get); skipping, ssh tests will skip"; \
 	fi
 
-test: setup
+test: setup lint
 	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
+
+# ruff, configured in pyproject.toml ([tool.ruff]); a finding fails `make test`
+lint: deps
+	$(VENV)/bin/ruff check .
 
 # The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/slam/report.html.
 # DEMO_ARGS, e.g. `make demo DEMO_ARGS="--quick"` or `DEMO_ARGS="office --duration 30"` (scenarios: wiros/config/demo_*.yaml).

@@ -25,7 +25,6 @@ import datetime
 import json
 import os
 import random
-import select
 import signal
 import socket
 import struct

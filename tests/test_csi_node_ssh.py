@@ -8,7 +8,6 @@ what the router really did). Skips with the reason when sshd cannot run here or 
 from __future__ import annotations
 
 import socket
-import time
 from pathlib import Path
 
 import pytest

@@ -22,7 +22,6 @@ def test_kidnap_fixes_start_a_new_segment_at_the_fixed_pose():
     be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
     dt, kidnap = 0.1, 10.0
     t = np.arange(0.0, 20.0, dt)
-    truth = _truth(t, kidnap)
     anchored = []
     for i, ti in enumerate(t):
         be.add_odometry(float(ti), float(ti), 0.0, 0.0)     # odometry never sees the jump: keeps going +x

@@ -46,7 +46,7 @@ import numpy as np
 from wiros.arrays import ArrayGeometry
 from wiros.bearing.errors import CalibrationError, CalibrationFileError
 from wiros.bearing.preprocess import Prepared
-from wiros.convention import local_bearing, steering_vector, wrap_angle
+from wiros.convention import local_bearing, steering_vector
 from wiros.poses import interpolate_poses, read_pose_csv
 
 FORMAT_NAME = "wiros-calibration"

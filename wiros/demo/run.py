@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wiros.demo.clock import read_epoch
-from wiros.demo.graph import GraphPlan, build_graph
+from wiros.demo.graph import build_graph
 from wiros.demo.recorder import Recorder
 from wiros.demo.scenario import DemoConfig, derive_scene
 

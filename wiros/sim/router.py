@@ -35,7 +35,7 @@ import time
 import uuid
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 from wiros.csi.channels import decode_chanspec, encode_chanspec
 from wiros.csi.errors import BadChanspec
@@ -499,7 +499,7 @@ class VirtualRouter:
         with self._lock:
             self._check()
             if iface not in self.ifaces:
-                raise CommandError(f"ifconfig: SIOCGIFFLAGS: No such device")
+                raise CommandError("ifconfig: SIOCGIFFLAGS: No such device")
             self.ifaces[iface].link_up = bool(up)
 
     def scan(self, iface: str) -> None:

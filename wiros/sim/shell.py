@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from wiros.csi.channels import (BAND_2G, BAND_5G, BW_MHZ_TO_CODE, decode_chanspec, encode_chanspec,
+from wiros.csi.channels import (BAND_2G, BW_MHZ_TO_CODE, decode_chanspec, encode_chanspec,
                                 valid_control_channels)
 from wiros.csi.errors import BadChanspec
 from wiros.errors import ParameterError
@@ -556,7 +556,7 @@ class Interpreter:
             self.err("BusyBox ifconfig: usage: ifconfig IFACE up|down (virtual router)")
             return 1
         if args[0] not in IFACES:
-            self.err(f"ifconfig: SIOCGIFFLAGS: No such device")
+            self.err("ifconfig: SIOCGIFFLAGS: No such device")
             return 1
         self.router.ifconfig(iface=args[0], up=args[1] == "up")
         return 0
@@ -696,9 +696,8 @@ class Interpreter:
         except ValueError:
             iface = "eth6"       # `[ "$1" -lt 15 ]` is false for a non-number
         spec = f"{ch}/{bw}"
-        rc = 0
-        for step in (["up"], ["radio", "on"], ["country", "UG"]):
-            rc = self._tool(self.cmd_wl, ["-i", iface] + step)
+        for step in (["up"], ["radio", "on"], ["country", "UG"]):       # the script ignores these exit codes
+            self._tool(self.cmd_wl, ["-i", iface] + step)
         saved = dict(self.io.fds)
         self.io.fds = {1: "null", 2: saved.get(2, "null")}            # chspec=$(wl chanspec ...) is discarded
         self._tool(self.cmd_wl, ["-i", iface, "chanspec", spec])

@@ -12,7 +12,6 @@ before the damage was yielded, so callers can keep what was readable and report 
 
 from __future__ import annotations
 
-import os
 import struct
 import tempfile
 from pathlib import Path
