@@ -13,13 +13,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
-from pathlib import Path
+
+from wiros.resources import config_path
 from typing import Any
 
 import numpy as np
 
 NODE_NAME = "iot_mapper"
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "wiros" / "config" / "iot_mapper.yaml"
+DEFAULT_CONFIG = config_path("iot_mapper.yaml")
 NODE_DEFAULTS: dict[str, Any] = {
     "robot_id": "", "bearing_topic": "/bearing_estimate", "pose_topic": "/pose", "pose_type": "pose_cov",
     "marker_topic": "~/devices", "frame_id": "map", "update_period_s": 2.0, "max_bearings": 200000,
@@ -39,7 +40,6 @@ def ellipse_points(xy, cov, n_sigma: float = 2.0, n: int = 32) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import yaml
     from geometry_msgs.msg import Point, PoseWithCovarianceStamped
     from nav_msgs.msg import Odometry
     from wiros.ros.runtime import run_node
@@ -48,13 +48,14 @@ def main(argv: list[str] | None = None) -> int:
     from visualization_msgs.msg import Marker, MarkerArray
 
     from iot_mapping.mapper import MapperConfig, map_devices
+    from wiros.io import read_yaml
     from wiros.bearing.types import Bearing
 
     class IotMapperNode(Node):
         def __init__(self) -> None:
             super().__init__(NODE_NAME)
             path = self.declare_parameter("config_file", "").value or DEFAULT_CONFIG
-            data = (yaml.safe_load(Path(path).read_text()) or {}) if Path(path).exists() else {}
+            data = read_yaml(path) or {}                # a missing config file is an error, not the defaults
             base = dataclasses.asdict(MapperConfig.from_dict(data.get("mapper")))
             for name, value in base.items():
                 base[name] = self.declare_parameter(f"mapper.{name}", value).value
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
                     arr.markers.append(m)
             self.pub.publish(arr)
 
-    return run_node(IotMapperNode, NODE_NAME, argv)
+    return run_node(IotMapperNode, NODE_NAME, argv, doc=__doc__, config=DEFAULT_CONFIG)
 
 
 if __name__ == "__main__":

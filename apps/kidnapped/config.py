@@ -72,8 +72,8 @@ class LocalizerConfig:
         import yaml
 
         if path is None:
-            path = Path(__file__).resolve().parents[2] / "wiros" / "config" / "localizer.yaml"
-            if not Path(path).exists():
-                return cls()
+            from wiros.resources import packaged_config
+
+            path = packaged_config("localizer.yaml")
         data = yaml.safe_load(Path(path).read_text()) or {}
         return cls.from_dict(data.get("localizer", data))

@@ -16,10 +16,12 @@ import dataclasses
 import math
 import sys
 from pathlib import Path
+
+from wiros.resources import config_path
 from typing import Any
 
 NODE_NAME = "localizer"
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "wiros" / "config" / "localizer.yaml"
+DEFAULT_CONFIG = config_path("localizer.yaml")
 NODE_DEFAULTS: dict[str, Any] = {
     "mode": "track", "robot_id": "", "aps_file": "", "bearing_topics": ["/bearing_estimate"],
     "upstream_bearing_topics": [""], "default_sigma_deg": 7.0, "pose_topic": "initialpose",
@@ -37,10 +39,9 @@ def _mac(raw: Any) -> str:
 
 def load_node_config(path: str | None) -> tuple[dict, dict]:
     """``(localizer section, node section with defaults)`` of the YAML at ``path`` (default: the packaged one)."""
-    import yaml
+    from wiros.io import read_yaml
 
-    p = Path(path) if path else DEFAULT_CONFIG
-    data = (yaml.safe_load(p.read_text()) or {}) if p.exists() else {}
+    data = read_yaml(Path(path) if path else DEFAULT_CONFIG) or {}     # missing: an error, not the defaults
     node = dict(NODE_DEFAULTS)
     node.update(data.get("node") or {})
     return dict(data.get("localizer") or {}), node
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             self.last_status = self.loc.status
             self.pub_status.publish(String(data=self.loc.status))
 
-    return run_node(LocalizerNode, NODE_NAME, argv)
+    return run_node(LocalizerNode, NODE_NAME, argv, doc=__doc__, config=DEFAULT_CONFIG)
 
 
 if __name__ == "__main__":

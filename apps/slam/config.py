@@ -5,17 +5,18 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+
+from wiros.resources import config_path
 from typing import Any
 
 import yaml
 
-import wiros
 from wiros.errors import InputFileError, ParameterError
 from wiros.factors import ArrayMount
 
 from .backend import SlamConfig
 
-DEFAULT_CONFIG = Path(wiros.__file__).resolve().parent / "config" / "slam_node.yaml"
+DEFAULT_CONFIG = config_path("slam_node.yaml")
 
 
 def slam_config_from_dict(d: dict[str, Any]) -> SlamConfig:

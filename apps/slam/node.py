@@ -185,7 +185,9 @@ def main(argv: list[str] | None = None) -> int:
                     arr.markers.append(m)
             self.pub_markers.publish(arr)
 
-    return run_node(SlamNode, "slam_node", argv)
+    from wiros_slam.config import DEFAULT_CONFIG
+
+    return run_node(SlamNode, "slam_node", argv, doc=__doc__, config=DEFAULT_CONFIG)
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ from wiros.csi.nexmon import mac_to_bytes
 from wiros.csi.wifi_msg import WifiMessageError, frame_from_wifi_fields
 from wiros.errors import InputFileError, ParameterError, WirosError
 from wiros.params import coerce_types
+from wiros.resources import config_path
 from wiros.ros.runtime import run_node
 
 NODE_NAME = "wiros_bearing_node"
@@ -395,7 +396,7 @@ class BearingNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``bearing_node``; returns the exit status (2 for invalid parameters)."""
     limit_blas_threads(1)
-    return run_node(BearingNode, NODE_NAME, args)
+    return run_node(BearingNode, NODE_NAME, args, doc=__doc__, config=config_path("bearing_node.yaml"))
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ from wiros.csi.source import UdpSource, resolve_ipv4
 from wiros.csi.switching import ChannelSwitchPolicy, DowntimeMeter, SwitchConfig, SwitchRecord
 from wiros.errors import ParameterError
 from wiros.params import coerce_types
+from wiros.resources import config_path
 from wiros.ros.runtime import run_node
 from wiros.secret_env import take_env_secret
 
@@ -552,7 +553,7 @@ def _stamp(t: float):
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``csi_node``; returns the exit status (2 for invalid parameters)."""
-    return run_node(CsiNode, NODE_NAME, args, threads=3)
+    return run_node(CsiNode, NODE_NAME, args, threads=3, doc=__doc__, config=config_path("csi_node.yaml"))
 
 
 if __name__ == "__main__":
