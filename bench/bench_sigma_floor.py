@@ -25,6 +25,8 @@ from scipy.optimize import brentq  # noqa: E402
 
 from wiros.arrays import preset  # noqa: E402
 from wiros.bearing.pipeline import MULTIPATH_FLOOR_DEG, BearingPipeline  # noqa: E402
+from wiros.bearing.types import Bearing  # noqa: E402
+from wiros.sim.frames import frame_from_sim  # noqa: E402
 from wiros.convention import wrap_angle  # noqa: E402
 from wiros.sim import Scene, Simulator  # noqa: E402
 
@@ -60,8 +62,8 @@ def errors(bw: int, alg: str, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
             pipe = BearingPipeline(preset(rx.array.name), alg, rssi_threshold_dbm=-95.0, window=5, window_s=1.0,
                                    multipath_floor=False)
             for i, f in enumerate(frames):
-                b = pipe.process(f)
-                if b is None or i % step:
+                b = pipe.process(frame_from_sim(f))
+                if not isinstance(b, Bearing) or i % step:
                     continue
                 g = sim.ground_truth(rx.id, f.tx_id, f.t)
                 errs.append(abs(float(wrap_angle(b.aoa_rad - g.aoa_rad))))

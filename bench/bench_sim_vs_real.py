@@ -133,7 +133,7 @@ def bearings(frames, array, cal_path: Path):
 
     pipe = BearingPipeline(array, "full_svd", CalibrationStore([load_calibration(cal_path)]),
                            rssi_threshold_dbm=-200, window=1)
-    out = [b for b in (pipe.process(f) for f in frames) if b is not None]
+    out = pipe.run(frames)
     return out, pipe.drops
 
 

@@ -27,10 +27,12 @@ def calibration_scene(seed: int = 1, tx_array: str = "single", impairments: dict
 
 
 def robot_frames(sim: Simulator, t0: float, t1: float, min_rssi_dbm: float = -65.0):
-    """(frames, true AoA) the robot hears from the beacon with RSSI above the threshold."""
+    """(frames, true AoA) the robot hears from the beacon with RSSI above the threshold, as csi Frames."""
+    from wiros.sim.frames import frame_from_sim
+
     frames = [f for f in sim.frames("robot", t0, t1) if f.tx_id == "beacon" and f.rssi_dbm >= min_rssi_dbm]
     truth = np.array([sim.ground_truth("robot", "beacon", f.t).aoa_rad for f in frames])
-    return frames, truth
+    return [frame_from_sim(f) for f in frames], truth
 
 
 def test_kit_scene_has_multipath_and_strong_signal():

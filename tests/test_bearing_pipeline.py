@@ -9,7 +9,7 @@ import pytest
 
 from test_bearing_kit import calibration_scene, robot_frames
 from wiros.arrays import rtac86u_ula
-from wiros.bearing import ALGORITHMS, BearingPipeline, CalibrationStore, calibrate_wireless, preprocess
+from wiros.bearing import ALGORITHMS, BearingPipeline, CalibrationStore, Drop, calibrate_wireless, preprocess
 from wiros.bearing.errors import BadCsi
 from wiros.convention import fold_to_front, wrap_angle
 
@@ -56,7 +56,7 @@ def _bad(frame, kind):
 def test_bad_input_is_a_counted_drop(setup, kind, reason):
     store, frames, _ = setup
     pipe = BearingPipeline(ARRAY, "fft", store)
-    assert pipe.process(_bad(frames[0], kind)) is None
+    assert isinstance(pipe.process(_bad(frames[0], kind)), Drop)
     assert pipe.drops[reason] == 1
     with pytest.raises(BadCsi):
         preprocess(_bad(frames[0], kind))
@@ -77,17 +77,31 @@ def test_rssi_gate_missing_calibration_and_bounded_state(setup):
     _, frames, _ = setup
     store = CalibrationStore()
     pipe = BearingPipeline(ARRAY, "fft", store, rssi_threshold_dbm=0.0)
-    assert pipe.process(frames[0]) is None and pipe.drops["low_rssi"] == 1
+    d = pipe.process(frames[0])
+    assert isinstance(d, Drop) and d.reason == "low_rssi" and pipe.drops["low_rssi"] == 1
     pipe = BearingPipeline(ARRAY, "fft", store, require_calibration=True)
-    assert pipe.process(frames[0]) is None and pipe.drops["no_calibration"] == 1
+    d = pipe.process(frames[0])
+    assert isinstance(d, Drop) and d.reason == "no_calibration" and pipe.drops["no_calibration"] == 1
     assert pipe.missing_calibrations == {("127.0.0.2", frames[0].chan, 80)}
     pipe = BearingPipeline(ARRAY, "aoa_only", None, max_transmitters=3, ttl_s=5.0)
     for i, f in enumerate(frames[:10]):
         g = copy.copy(f)
-        g.tx_mac = f"02:00:00:00:00:{i:02x}"
+        g.txmac = f"02:00:00:00:00:{i:02x}"
         pipe.process(g)
     assert pipe.n_transmitters == 3
     late = copy.copy(frames[0])
     late.t = frames[0].t + 100.0
     pipe.process(late)
     assert pipe.n_transmitters == 1
+
+
+def test_process_returns_a_typed_drop_and_takes_only_frames(setup):
+    store, frames, _ = setup
+    pipe = BearingPipeline(ARRAY, "fft", store)
+    d = pipe.process(_bad(frames[0], "nan"))
+    assert isinstance(d, Drop) and d.reason == "nan_csi" and "NaN" in d.message
+    assert d.rx_id == frames[0].rx_id and d.txmac == frames[0].txmac and d.t == frames[0].t
+    b = pipe.process(frames[1], with_profile=True)
+    assert b.profile is not None and pipe.process(frames[2]).profile is None        # per call, not pipeline state
+    with pytest.raises(TypeError, match="frame_from_sim"):
+        pipe.process(object())

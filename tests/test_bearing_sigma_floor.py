@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from wiros.arrays import preset
+from wiros.sim.frames import frame_from_sim
 from wiros.bearing.pipeline import MULTIPATH_FLOOR_DEG, BearingPipeline, multipath_floor_rad
 from wiros.sim.engine import Simulator
 from wiros.sim.scene import Scene
@@ -20,7 +21,7 @@ def _frames(bw_mhz: int, n: int = 20):
                     "trajectory": {"type": "random", "centre": [0.0, 0.0], "radius_m": 4.0, "speed_mps": 0.6}}],
         "impairments": {"chain_offsets": False}})
     sim = Simulator(scene, seed=1, duration_s=10.0)
-    return [f for f in sim.frames("robot", 0.0, 5.0) if f.tx_id == "beacon"][:n]
+    return [frame_from_sim(f) for f in sim.frames("robot", 0.0, 5.0) if f.tx_id == "beacon"][:n]
 
 
 def test_floor_table_decreases_with_bandwidth():

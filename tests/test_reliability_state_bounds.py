@@ -13,6 +13,7 @@ import pytest
 
 from wiros.arrays import rtac86u_ula
 from wiros.bearing.pipeline import BearingPipeline
+from wiros.bearing.types import Bearing
 from wiros.csi.channels import encode_chanspec
 from wiros.csi.frames import Frame, FrameAssembler
 from wiros.csi.nexmon import decode_datagram, encode_datagram_4366c0
@@ -133,5 +134,5 @@ def test_bearing_pipeline_window_of_a_flood_of_macs_is_cheap_to_skip():
     pipe = BearingPipeline(rtac86u_ula(), "fft", window=2, max_transmitters=128, ttl_s=30.0)
     pipe.estimator = Const()
     for i in range(N_MACS):
-        assert pipe.process(_frame(i, 1.0 + i * 1e-4, bw=20)) is not None
+        assert isinstance(pipe.process(_frame(i, 1.0 + i * 1e-4, bw=20)), Bearing)
     assert pipe.n_transmitters == 128 and pipe.n_out == N_MACS

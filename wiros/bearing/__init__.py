@@ -14,9 +14,9 @@ from wiros.bearing.calibration import (Calibration, CalibrationStore, calibrate_
 from wiros.bearing.io import read_bearings_csv, write_bearings_csv
 from wiros.bearing.pipeline import BearingPipeline
 from wiros.bearing.preprocess import Prepared, preprocess
-from wiros.bearing.types import Bearing, Profile
+from wiros.bearing.types import Bearing, Drop, Profile
 
-__all__ = ["ALGORITHMS", "Bearing", "BearingEstimator", "BearingPipeline", "Calibration", "CalibrationStore",
+__all__ = ["ALGORITHMS", "Bearing", "Drop", "BearingEstimator", "BearingPipeline", "Calibration", "CalibrationStore",
            "Estimate", "Grid", "Prepared", "Profile", "calibrate_splitter", "calibrate_wireless",
            "load_calibration", "make_estimator", "preprocess", "read_bearings_csv", "save_calibration",
            "write_bearings_csv"]

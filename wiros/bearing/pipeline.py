@@ -36,7 +36,8 @@ from wiros.bearing.algorithms.base import Grid
 from wiros.bearing.calibration import CalibrationStore
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared, preprocess
-from wiros.bearing.types import Bearing
+from wiros.bearing.types import Bearing, Drop
+from wiros.csi.frames import Frame
 
 
 # bandwidth (MHz) -> unresolved-multipath sigma floor (deg).
@@ -68,7 +69,8 @@ class _TxState:
 
 
 class BearingPipeline:
-    """Consume :class:`~wiros.csi.frames.Frame` objects, emit :class:`Bearing` objects (or None when dropped).
+    """Consume :class:`~wiros.csi.frames.Frame` objects, emit a :class:`Bearing` or a typed :class:`Drop` per frame
+    (simulated frames: :func:`wiros.sim.frames.frame_from_sim`).
 
     ``calibrations``: a :class:`CalibrationStore` (or None: uncalibrated). ``require_calibration``: drop frames whose
     key has no calibration (counted as ``no_calibration``) instead of estimating uncalibrated bearings.
@@ -113,15 +115,13 @@ class BearingPipeline:
     def missing_calibrations(self) -> set:
         return set() if self.calibrations is None else set(self.calibrations.missing)
 
-    def _drop(self, reason: str) -> None:
+    def _drop(self, frame: Frame, reason: str, message: str = "") -> Drop:
         self.drops[reason] += 1
+        return Drop(reason, message, float(frame.t), str(frame.rx_id), str(frame.txmac).lower())
 
-    def _check_chains(self, rx_id: str, frame) -> None:
+    def _check_chains(self, rx_id: str, frame: Frame) -> None:
         """Warn once per (receiver, received chain set) that does not fit the array's chains."""
-        valid = getattr(frame, "valid", None)
-        if valid is None:
-            return
-        received = tuple(int(c) for c in np.flatnonzero(np.asarray(valid, bool).any(axis=1)))
+        received = tuple(int(c) for c in np.flatnonzero(np.asarray(frame.valid, bool).any(axis=1)))
         key = (rx_id, received)
         if key in self._chain_sets_seen or len(self._chain_sets_seen) > 64:
             return
@@ -154,24 +154,27 @@ class BearingPipeline:
             self._state.popitem(last=False)
         return list(state.frames)
 
-    def process(self, frame) -> Bearing | None:
-        """One frame in; a Bearing out, or None (the reason is counted in ``drops``)."""
+    def process(self, frame: Frame, with_profile: bool | None = None) -> Bearing | Drop:
+        """One frame in; a :class:`Bearing` out, or a :class:`Drop` naming the reason (also counted in ``drops``).
+        ``with_profile``: attach the estimator's profile to the bearing (None: the pipeline's default)."""
+        if not isinstance(frame, Frame):
+            raise TypeError(f"BearingPipeline.process takes a wiros.csi.frames.Frame, got {type(frame).__name__} "
+                            f"(simulated frames: wiros.sim.frames.frame_from_sim)")
+        with_profile = self.with_profile if with_profile is None else bool(with_profile)
         self.n_in += 1
-        t = float(getattr(frame, "t", 0.0))
+        t = float(frame.t)
         self._expire(t)
-        rssi = getattr(frame, "rssi_dbm", None)
+        rssi = frame.rssi_dbm
         if rssi is None or not np.isfinite(rssi):
             rssi = float("nan")
         elif rssi < self.rssi_threshold_dbm:
-            self._drop("low_rssi")
-            return None
-        rx_id = str(getattr(frame, "rx_id", ""))
+            return self._drop(frame, "low_rssi", f"RSSI {rssi} dBm below {self.rssi_threshold_dbm:g}")
+        rx_id = str(frame.rx_id)
         cal = None
         if self.calibrations is not None:
             cal = self.calibrations.resolve(rx_id, int(frame.chan), int(frame.bw_mhz))
             if cal is None and self.require_calibration:
-                self._drop("no_calibration")
-                return None
+                return self._drop(frame, "no_calibration", f"no calibration for {(rx_id, frame.chan, frame.bw_mhz)}")
         self._check_chains(rx_id, frame)
         try:
             try:
@@ -184,8 +187,8 @@ class BearingPipeline:
                 key = (rx_id, int(frame.chan), int(frame.bw_mhz))
                 if self.monitor.observe(key, p):
                     self.newly_stale.append(key)
-            window = self._window_for((rx_id, str(frame.txmac if hasattr(frame, "txmac") else frame.tx_mac)), p)
-            est = self.estimator.estimate(window, with_profile=self.with_profile)
+            window = self._window_for((rx_id, str(frame.txmac)), p)
+            est = self.estimator.estimate(window, with_profile=with_profile)
             aod, sigma_aod = est.aod_rad, est.sigma_aod_rad
             if aod is None and self.tx_array is not None and est.range_m is not None:
                 out = estimate_aod(window[-1:], est.aoa_rad, est.range_m, self.array.positions_for(p.rx_chains),
@@ -193,28 +196,28 @@ class BearingPipeline:
                 if out is not None:
                     aod, sigma_aod = out[0], out[1]
         except BearingError as exc:
-            self._drop(getattr(exc, "reason", "error"))
-            return None
+            return self._drop(frame, getattr(exc, "reason", "error"), str(exc))
         if not (np.isfinite(est.aoa_rad) and np.isfinite(est.sigma_aoa_rad)):
-            self._drop("nonfinite_estimate")
-            return None
+            return self._drop(frame, "nonfinite_estimate", "the estimator returned a non-finite angle or sigma")
         self.n_out += 1
         sigma = float(est.sigma_aoa_rad)
         if self.multipath_floor:
             floor = multipath_floor_rad(int(frame.bw_mhz)) if self.sigma_floor_rad is None else self.sigma_floor_rad
             sigma = float(min(np.pi, np.hypot(sigma, floor)))
-        return Bearing(t, rx_id, str(getattr(frame, "txmac", getattr(frame, "tx_mac", ""))).lower(), int(frame.chan),
-                       int(frame.bw_mhz), float(rssi), float(est.aoa_rad), aod, sigma,
-                       sigma_aod, self.algorithm, p.calibrated, int(getattr(frame, "seq", 0)), est.profile)
+        return Bearing(t, rx_id, str(frame.txmac).lower(), int(frame.chan), int(frame.bw_mhz), float(rssi),
+                       float(est.aoa_rad), aod, sigma, sigma_aod, self.algorithm, p.calibrated, int(frame.seq),
+                       est.profile)
 
     @staticmethod
-    def _fits_without_mask(frame) -> bool:
-        valid = getattr(frame, "valid", None)
-        return valid is not None and int(np.asarray(valid, bool).any(axis=1).sum()) >= 2
+    def _fits_without_mask(frame: Frame) -> bool:
+        """True when the frame has two usable chains before the array's chain mask (then a lack of chains is the
+        array's, an ``array_mismatch``); zero chains count as missing, as in preprocessing."""
+        usable = np.asarray(frame.valid, bool) & np.any(np.asarray(frame.csi) != 0, axis=0)
+        return int(usable.any(axis=1).sum()) >= 2
 
     def run(self, frames) -> list[Bearing]:
-        """Process an iterable of frames; returns the bearings produced."""
-        return [b for b in map(self.process, frames) if b is not None]
+        """Process an iterable of frames; returns the bearings produced (drops are counted in ``drops``)."""
+        return [b for b in map(self.process, frames) if isinstance(b, Bearing)]
 
     @property
     def n_transmitters(self) -> int:

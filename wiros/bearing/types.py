@@ -1,4 +1,5 @@
-"""Core bearing types: :class:`Bearing` (one published measurement) and :class:`Profile` (its spectrum).
+"""Core bearing types: :class:`Bearing` (one published measurement), :class:`Profile` (its spectrum) and
+:class:`Drop` (why a frame gave no bearing).
 
 Angles follow :mod:`wiros.convention`: radians, counter-clockwise from the array frame's +x axis, toward the other end
 of the link (AoA toward the transmitter in the receiver's frame, AoD toward the receiver in the transmitter's frame).
@@ -60,4 +61,16 @@ class Bearing:
         return float(np.rad2deg(self.sigma_aoa_rad))
 
 
-__all__ = ["Bearing", "Profile"]
+@dataclass(frozen=True)
+class Drop:
+    """A frame that gave no bearing: ``reason`` is the counted drop reason (e.g. ``low_rssi``, ``missing_chains``,
+    ``array_mismatch``, ``no_calibration``), ``message`` the human-readable detail."""
+
+    reason: str
+    message: str = ""
+    t: float = 0.0
+    rx_id: str = ""
+    txmac: str = ""
+
+
+__all__ = ["Bearing", "Drop", "Profile"]

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from wiros.arrays import load_array
-    from wiros.bearing import BearingPipeline, CalibrationStore, write_bearings_csv
+    from wiros.bearing import Bearing, BearingPipeline, CalibrationStore, write_bearings_csv
     from wiros.csi.capture import iter_frames
     from wiros.errors import WirosError
 
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         if (args.start_s is not None and frame.t < args.start_s) or (args.end_s is not None and frame.t > args.end_s):
             continue
         b = pipe.process(frame)
-        if b is not None:
+        if isinstance(b, Bearing):
             bearings.append(b)
     for line in pipe.warnings:
         print(f"warning: {args.capture}: {line}", file=sys.stderr)

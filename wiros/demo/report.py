@@ -52,7 +52,7 @@ def _bearing_errors(sim, records, epoch: float) -> np.ndarray:
 
 def _offline_errors(cfg, sim, rec, epoch: float) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Run every registered estimator on the recorded CSI (window 1); |error| per algorithm and failures."""
-    from wiros.bearing import ALGORITHMS, BearingPipeline
+    from wiros.bearing import ALGORITHMS, Bearing, BearingPipeline
 
     algos = cfg.offline_algorithms or list(ALGORITHMS)
     frames = []
@@ -70,7 +70,7 @@ def _offline_errors(cfg, sim, rec, epoch: float) -> tuple[dict[str, np.ndarray],
                     p = pipes[f.rx_id] = BearingPipeline(sim.radio(f.rx_id).array, algo, rssi_threshold_dbm=-100.0,
                                                          window=1)
                 b = p.process(f)
-                if b is not None:
+                if isinstance(b, Bearing):
                     rows.append((b.t, b.rx_id, b.txmac, b.aoa_rad))
         except Exception as exc:  # noqa: BLE001 - one estimator failing must not lose the report
             failed[algo] = f"{type(exc).__name__}: {exc}"

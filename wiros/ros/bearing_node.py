@@ -49,6 +49,7 @@ from wiros.bearing.pipeline import DEFAULT_ALGORITHM, BearingPipeline
 from wiros.bearing.preprocess import preprocess
 from wiros.bearing.render import render_mag_phase, render_profile
 from wiros.bearing.stale import CalibrationMonitor
+from wiros.bearing.types import Drop
 from wiros.csi.nexmon import mac_to_bytes
 from wiros.csi.wifi_msg import WifiMessageError, frame_from_wifi_fields
 from wiros.errors import InputFileError, ParameterError, WirosError
@@ -218,7 +219,6 @@ class BearingNode(Node):
             frame = frame_from_wifi_fields(msg)
         except (WifiMessageError, ValueError) as exc:
             self._bad_messages += 1
-            self.pipeline.drops["bad_message"] += 1
             if self._bad_messages == 1 or self._bad_messages % 1000 == 0:
                 self.get_logger().warning(f"bad Wifi message ({self._bad_messages} so far): {exc}")
             return
@@ -229,17 +229,15 @@ class BearingNode(Node):
         now = time.monotonic()
         want_images = (c.publish_profile or c.publish_channel) and \
             now - self._last_image_t.get(frame.txmac, -math.inf) >= c.profile_period_s
-        self.pipeline.with_profile = bool(want_images and c.publish_profile)
-        before = Counter(self.pipeline.drops)
-        b = self.pipeline.process(frame)
+        b = self.pipeline.process(frame, with_profile=bool(want_images and c.publish_profile))
         self._check_calibration(key)
         while self.pipeline.newly_stale:
             k = self.pipeline.newly_stale.popleft()
             self.get_logger().warning(f"calibration for rx_id={k[0]!r} chan={k[1]} bw={k[2]} MHz looks STALE: "
                                       "calibrated CSI no longer fits the array after a gap in the stream (router "
                                       "reboot?); recalibrate (`wiros calibrate`)")
-        if b is None:
-            st.drops.update(Counter(self.pipeline.drops) - before)
+        if isinstance(b, Drop):
+            st.drops[b.reason] += 1
             return
         if not (math.isfinite(b.aoa_rad) and math.isfinite(b.sigma_aoa_rad)):   # the pipeline guarantees this
             st.drops["nonfinite_estimate"] += 1

@@ -17,24 +17,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from wiros.csi.frames import N_CHAINS, Frame
+from wiros.csi.frames import Frame
 from wiros.csi.pcap import write_pcap
-from wiros.sim.engine import SimFrame, Simulator
+from wiros.sim.engine import Simulator
+from wiros.sim.frames import frame_from_sim  # noqa: F401  (used here and re-exported)
 from wiros.sim.motion import write_pose_csv
 from wiros.sim.scene import Scene
 
 WINDOW_S = 0.5
-
-
-def frame_from_sim(f: SimFrame) -> Frame:
-    """A :class:`~wiros.csi.frames.Frame` (4 x 4 chain slots, validity mask) of a simulated frame."""
-    nfft, n_rx, n_tx = f.csi.shape
-    csi = np.zeros((nfft, N_CHAINS, N_CHAINS), dtype=complex)
-    csi[:, :n_rx, :n_tx] = f.csi
-    valid = np.zeros((N_CHAINS, N_CHAINS), bool)
-    valid[:n_rx, :n_tx] = True
-    return Frame(csi, valid, f.tx_mac.lower(), int(f.seq), int(f.chan), int(f.bw_mhz), int(f.rssi_dbm), float(f.t),
-                 f.rx_id, int(f.chanspec))
 
 
 def _write_capture(sim: Simulator, receiver: str, path: Path, t0: float, t1: float) -> int:
