@@ -243,3 +243,100 @@ def test_bearing_min_interval_thins_each_link_separately():
     assert kept_per_link == math.ceil(150 / math.ceil(0.5 * 15))   # at 15 Hz, every 8th bearing (0.533 s apart)
     with pytest.raises(ParameterError):
         SlamConfig(bearing_min_interval_s=-1.0)
+
+
+def _biased_drive(bias_rad_per_m: float, n_kf: int = 120, seed: int = 0):
+    """Truth poses of a wiggly 0.5 m-step drive and its odometry increments with a heading bias: the measured yaw
+    increment is the true one + bias·dist (what the back end's model ``x2 = x1·(t, dθ − b·dist)`` undoes)."""
+    import gtsam
+
+    rng = np.random.default_rng(seed)
+    truth = [gtsam.Pose2(0.0, 0.0, 0.0)]
+    deltas = []
+    for k in range(1, n_kf):
+        true_d = gtsam.Pose2(0.5, 0.0, 0.3 * np.sin(k / 7.0))
+        truth.append(truth[-1].compose(true_d))
+        dist = float(np.hypot(true_d.x(), true_d.y()))
+        deltas.append(gtsam.Pose2(true_d.x() + rng.normal(0, 0.005), true_d.y() + rng.normal(0, 0.005),
+                                  true_d.theta() + bias_rad_per_m * dist + rng.normal(0, 0.002)))
+    return truth, deltas
+
+
+def _solve_biased_drive(truth, deltas, factor: str):
+    """Batch LM over the drive: origin prior, odometry edges with the bias (native split or legacy CustomFactor),
+    position fixes (0.1 m) on every 10th keyframe, which make the heading (hence the bias) observable."""
+    import gtsam
+
+    from wiros_slam.backend import BIAS, X, _BiasedOdometry, _odometry_factors
+
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    g.add(gtsam.PriorFactorPose2(X(0), truth[0], gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
+    g.add(gtsam.PriorFactorVector(BIAS, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, 0.05)))
+    v.insert(BIAS, np.zeros(1))
+    est = truth[0]
+    v.insert(X(0), est)
+    for k, d in enumerate(deltas, start=1):
+        prev, est = est, est.compose(d)          # initial guess: raw (biased) dead reckoning
+        v.insert(X(k), est)
+        if factor == "native":
+            for f in _odometry_factors(X(k - 1), X(k), BIAS, d, 0.01, 0.004, prev, est, 0.0):
+                g.add(f)
+        else:
+            g.add(gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01, 0.01, 0.004])),
+                                     [X(k - 1), X(k), BIAS], _BiasedOdometry(d)))
+        if k % 10 == 0:
+            g.add(gtsam.PoseTranslationPrior2D(X(k), truth[k], gtsam.noiseModel.Isotropic.Sigma(2, 0.1)))
+    out = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
+    return g, float(out.atVector(BIAS)[0]), np.array([[out.atPose2(X(k)).x(), out.atPose2(X(k)).y()]
+                                                      for k in range(len(truth))])
+
+
+def test_native_odometry_recovers_a_known_heading_bias_like_the_custom_factor():
+    import gtsam
+
+    true_bias = 0.004                                  # rad/m: 60 m of drive turn the dead reckoning by 14°
+    truth, deltas = _biased_drive(true_bias)
+    g, b_native, xy_native = _solve_biased_drive(truth, deltas, "native")
+    _, b_custom, xy_custom = _solve_biased_drive(truth, deltas, "custom")
+    assert b_native == pytest.approx(true_bias, abs=0.1 * true_bias)
+    assert b_native == pytest.approx(b_custom, abs=2e-5)           # the same model as the former CustomFactor
+    assert np.max(np.hypot(*(xy_native - xy_custom).T)) < 5e-3
+    truth_xy = np.array([[p.x(), p.y()] for p in truth])
+    assert np.max(np.hypot(*(xy_native - truth_xy).T)) < 0.3
+    assert not any(isinstance(g.at(i), gtsam.CustomFactor) for i in range(g.size()))
+
+
+def test_backend_recovers_heading_bias_with_native_odometry_edges_only():
+    """SlamBackend's odometry edges are a BetweenFactorPose2 + a LinearContainerFactor (yaw and bias), never a
+    Python CustomFactor; the bias is still recovered on the synthetic office loop."""
+    import gtsam
+
+    from wiros.sim.motion import OdometryNoise
+    from wiros_slam.backend import BIAS, X
+
+    run = make_run(1)
+    be = _drive(run)
+    true_bias = OdometryNoise().heading_bias_rad_per_m
+    assert be.heading_bias_rad_per_m() == pytest.approx(true_bias, abs=0.4 * true_bias)
+    graph = be.isam.getFactorsUnsafe()
+    x_keys = {X(k) for k in range(len(be.kf_t))}
+    edges: dict[tuple[int, ...], list[str]] = {}
+    for i in range(graph.size()):
+        f = graph.at(i)
+        if f is None:
+            continue
+        keys = tuple(f.keys())
+        pose_keys = tuple(k for k in keys if k in x_keys)
+        if len(pose_keys) == 2 and all(k in x_keys or k == BIAS for k in keys):
+            edges.setdefault(pose_keys, []).append(type(f).__name__)
+    assert len(edges) == len(be.kf_t) - 1                           # one edge per consecutive keyframe pair
+    assert all(sorted(v) == ["BetweenFactorPose2", "LinearContainerFactor"] for v in edges.values())
+    assert not any(isinstance(graph.at(i), gtsam.CustomFactor) for i in range(graph.size()))   # CENTRED mount
+
+
+def test_relinearisation_thresholds_are_validated():
+    with pytest.raises(ParameterError):
+        SlamConfig(relinearize_threshold_xy_m=0.0)
+    with pytest.raises(ParameterError):
+        SlamConfig(heading_bias_factor="python")
+    SlamConfig(relinearize_threshold_xy_m=None)                      # uniform, as before

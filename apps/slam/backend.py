@@ -7,8 +7,11 @@ Model:
 - Variables: robot keyframes ``x<k>`` (Pose2) and access points ``a<j>`` (Pose2: position *and* array yaw unknown).
 - Gauge: a tight prior on ``x0`` at the first odometry pose, so the map frame is the odometry frame at start and no
   trajectory alignment is needed (or allowed) when scoring.
-- Odometry: ``BetweenFactorPose2`` between consecutive keyframes (selected by distance, angle or time), with a
-  diagonal noise proportional to the increment.
+- Odometry: between consecutive keyframes (selected by distance, angle or time), with a diagonal noise proportional
+  to the increment. With the heading bias ``b`` (rad/m, variable ``b0``) the measured increment's yaw is corrected by
+  ``-b·dist``; every odometry edge is then two native GTSAM factors (see :func:`_odometry_factors`): a
+  ``BetweenFactorPose2`` for the translation (yaw left free) and an exactly linear yaw factor on
+  ``(x<k-1>, x<k>, b0)`` held in a ``LinearContainerFactor``. No Python callback runs when iSAM2 relinearises.
 - Bearings: ``BearingFactorPose2`` robot→AP (AoA at the robot) and AP→robot (AoA at the AP). A bearing is attached
   to the nearest keyframe in time; the odometry increment between the keyframe and the bearing time is folded into
   the measurement using the current estimate of the range (exact for the ray direction, second-order in the range).
@@ -41,10 +44,14 @@ BIAS = gtsam.symbol_shorthand.B(0)     # odometry heading bias (rad per metre), 
 _MAX_LINKS = 4096                      # links remembered for bearing_min_interval_s (least recently heard evicted)
 
 
+_FREE_YAW_SIGMA_RAD = 10.0             # yaw sigma of the translation-only odometry BetweenFactorPose2 (≈ no information)
+
+
 class _BiasedOdometry:
-    """Error of a BetweenFactorPose2 whose yaw increment carries a constant per-metre heading bias ``b``:
-    ``e = Log(D(b)⁻¹ · x1⁻¹ x2)`` with ``D(b) = (dx, dy, dθ − b·dist)``. Jacobians are the between-factor ones at
-    small error (the odometry residuals are centimetres and milliradians)."""
+    """Legacy (``heading_bias_factor="custom"``, kept for A/B benchmarks): a Python CustomFactor on
+    ``(x<k-1>, x<k>, b0)`` with error ``e = Log(D(b)⁻¹ · x1⁻¹ x2)``, ``D(b) = (dx, dy, dθ − b·dist)``. Jacobians are the
+    between-factor ones at small error. iSAM2 calls it back into Python on every relinearisation of its poses: the
+    source of the 0.1-3 s update spikes at ~2,000 keyframes (bench/RESULTS.md)."""
 
     def __init__(self, delta: gtsam.Pose2) -> None:
         self.dx, self.dy, self.dth = delta.x(), delta.y(), delta.theta()
@@ -62,6 +69,53 @@ class _BiasedOdometry:
             H[1] = np.eye(3)
             H[2] = np.array([[0.0], [0.0], [self.dist]])
         return e
+
+
+def _odometry_factors(k1: int, k2: int, kb: int, delta: gtsam.Pose2, sigma_xy_m: float, sigma_yaw_rad: float,
+                      x1_lin: gtsam.Pose2, x2_lin: gtsam.Pose2, bias_lin_rad_per_m: float) -> list[gtsam.NonlinearFactor]:
+    """An odometry edge with a heading bias, as native factors only.
+
+    The model is ``x2 = x1 · (t, dθ − b·dist)`` with the measured increment ``delta = (t, dθ)``, ``dist = |t|``. Its
+    two parts separate exactly:
+
+    - translation: ``R1ᵀ (t2 − t1) = t`` does not depend on ``b`` → ``BetweenFactorPose2(x1, x2, delta(b_lin))`` with
+      sigmas ``(σ_xy, σ_xy, _FREE_YAW_SIGMA_RAD)``: its yaw row carries ~no information (its residual, milliradians,
+      only enters the translation rows at second order through the Pose2 logmap);
+    - yaw: ``e = θ2 − θ1 − dθ + b·dist`` is *linear* in the Pose2 tangent (``θ(p·Exp(ξ)) = θ + ξ_θ``) and in ``b``, so
+      a Gaussian factor is exact: a ``JacobianFactor`` with rows ``[0 0 −1], [0 0 1], [dist]`` built at the
+      linearization point ``(x1_lin, x2_lin, b_lin)`` and wrapped in a ``LinearContainerFactor``, which re-expresses
+      it (in C++) at every relinearisation. Valid while each keyframe's yaw stays within ±π of ``x*_lin`` (its
+      insertion-time estimate; the container measures yaw from there, wrapped).
+
+    The split replaces the former single 3-key logmap error by its first-order-equivalent (identical at zero
+    residual; they differ at mm·mrad).
+    """
+    dist = float(np.hypot(delta.x(), delta.y()))
+    corrected = gtsam.Pose2(delta.x(), delta.y(), delta.theta() - bias_lin_rad_per_m * dist)
+    translation = gtsam.BetweenFactorPose2(k1, k2, corrected, gtsam.noiseModel.Diagonal.Sigmas(
+        np.array([sigma_xy_m, sigma_xy_m, _FREE_YAW_SIGMA_RAD])))
+    # JacobianFactor error is A·δ − rhs; at δ = 0 it must equal e(x_lin)
+    e_lin = float(wrap_angle(x2_lin.theta() - x1_lin.theta() - delta.theta() + bias_lin_rad_per_m * dist))
+    yaw = gtsam.JacobianFactor(k1, np.array([[0.0, 0.0, -1.0]]), k2, np.array([[0.0, 0.0, 1.0]]),
+                               kb, np.array([[dist]]), np.array([-e_lin]), gtsam.noiseModel.Isotropic.Sigma(
+                                   1, sigma_yaw_rad))
+    lin = gtsam.Values()
+    lin.insert(k1, x1_lin)
+    lin.insert(k2, x2_lin)
+    lin.insert(kb, np.array([bias_lin_rad_per_m]))
+    return [translation, gtsam.LinearContainerFactor(yaw, lin)]
+
+
+def _relinearize_thresholds(cfg: "SlamConfig") -> gtsam.ISAM2ThresholdMap:
+    """Per-variable-type iSAM2 relinearisation thresholds (Pose2 tangent order x, y, yaw) for every key type used."""
+    yaw = cfg.relinearize_threshold
+    xy = yaw if cfg.relinearize_threshold_xy_m is None else cfg.relinearize_threshold_xy_m
+    thresholds = gtsam.ISAM2ThresholdMap()
+    # every symbol character in the graph needs an entry (iSAM2 looks it up unchecked)
+    for chr_ in (chr(gtsam.Symbol(X(0)).chr()), chr(gtsam.Symbol(A(0)).chr())):
+        thresholds.insert((chr_, np.array([xy, xy, yaw])))
+    thresholds.insert((chr(gtsam.Symbol(BIAS).chr()), np.array([yaw])))
+    return thresholds
 
 
 def _rigid_fit_2d(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, float]:
@@ -128,8 +182,14 @@ class SlamConfig:
     robot_mount: ArrayMount = CENTRED     # robot array on the base: yaw offset + lever arm
     robot_array_linear: bool = False
     estimate_heading_bias: bool = True   # estimate a constant odometry heading bias (rad/m) jointly
+    heading_bias_factor: str = "native"    # "native" (see _odometry_factors) or "custom" (legacy Python factor, A/B)
     heading_bias_prior_rad_per_m: float = 0.005
+    # iSAM2 relinearises a variable whose delta exceeds these: yaw (and the bias, rad/m) relinearize_threshold,
+    # translation relinearize_threshold_xy_m (None = relinearize_threshold too, uniform as before). 0.1 m costs no
+    # accuracy (a bearing's linearisation error is ~(δ/range)²) and ends the update spikes of relinearising the whole
+    # trajectory every time it flexes by 2 cm (bench/RESULTS.md "SLAM without spikes")
     relinearize_threshold: float = 0.02
+    relinearize_threshold_xy_m: float | None = 0.1
     relinearize_skip: int = 5
     extra_updates_on_init: int = 3
     cov_refresh_keyframes: int = 10
@@ -140,11 +200,17 @@ class SlamConfig:
     reanchor_min_ap_dist_m: float = 1.5    # ... and none within this of an AP (mapped or known): ill-conditioned
 
     def __post_init__(self) -> None:
+        if self.heading_bias_factor not in ("native", "custom"):
+            raise ParameterError(f"heading_bias_factor must be native or custom, not {self.heading_bias_factor!r}")
         if self.robust not in ("cauchy", "huber", "none"):
             raise ParameterError(f"robust must be cauchy, huber or none, not {self.robust!r}")
         for name in ("kf_dist_m", "kf_angle_rad", "kf_dt_s", "bearing_sigma_min_rad", "gate_k", "robust_k"):
             if not getattr(self, name) > 0:
                 raise ParameterError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("relinearize_threshold", "relinearize_threshold_xy_m"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ParameterError(f"{name} must be > 0, got {v!r}")
         if not self.bearing_min_interval_s >= 0:
             raise ParameterError(f"bearing_min_interval_s must be >= 0, got {self.bearing_min_interval_s!r}")
 
@@ -200,7 +266,7 @@ class SlamBackend:
         if len(self._ap_by_mac) != len(aps) or len(self._ap_by_rx) != len(aps):
             raise ParameterError("AP MACs and rx_ids must be unique")
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
+        params.setRelinearizeThreshold(_relinearize_thresholds(self.cfg))
         params.relinearizeSkip = self.cfg.relinearize_skip
         self.isam = gtsam.ISAM2(params)
         self._graph = gtsam.NonlinearFactorGraph()
@@ -281,11 +347,15 @@ class SlamBackend:
             self._drain_pending()
 
     def flush(self, n_updates: int = 3) -> None:
-        """Use every queued bearing that odometry covers and run a few more iSAM2 iterations."""
+        """Use every queued bearing that odometry covers and run a few more iSAM2 iterations.
+
+        The extra iterations relinearise every variable (a Gauss-Newton step on the whole graph, ~0.2 s at 2,000
+        keyframes): the final map does not keep the approximation of the incremental ``relinearize_threshold``.
+        """
         self._drain_pending()
         self._update()
         for _ in range(max(0, n_updates - 1)):
-            self.isam.update()
+            self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), force_relinearize=True)
         self._refresh_estimates()
 
     def offer_fix(self, t: float, xy_m: np.ndarray, cov_xy: np.ndarray, status: str | None = None) -> bool:
@@ -446,11 +516,17 @@ class SlamBackend:
                         self.cfg.odom_sigma_yaw_per_rad * abs(d.theta()) + self.cfg.odom_sigma_yaw_per_m * dist)
             noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_xy, s_xy, s_yaw]))
             if self.cfg.estimate_heading_bias:
-                self._graph.add(gtsam.CustomFactor(noise, [X(k - 1), X(k), BIAS], _BiasedOdometry(d)))
-                d = gtsam.Pose2(d.x(), d.y(), d.theta() - self._bias * dist)
+                d_corr = gtsam.Pose2(d.x(), d.y(), d.theta() - self._bias * dist)
+                est = self._kf_est[-1].compose(d_corr)
+                if self.cfg.heading_bias_factor == "native":
+                    for f in _odometry_factors(X(k - 1), X(k), BIAS, d, s_xy, s_yaw, self._kf_est[-1], est,
+                                               self._bias):
+                        self._graph.add(f)
+                else:
+                    self._graph.add(gtsam.CustomFactor(noise, [X(k - 1), X(k), BIAS], _BiasedOdometry(d)))
             else:
                 self._graph.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), d, noise))
-            est = self._kf_est[-1].compose(d)
+                est = self._kf_est[-1].compose(d)
         self._values.insert(X(k), est)
         self.kf_t.append(t)
         self._kf_odom.append(odom)

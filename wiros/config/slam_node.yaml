@@ -39,7 +39,8 @@ slam:
   robot_array_linear: false      # the robot's array is a y-axis linear array (mirror twins resolved by prediction)
   estimate_heading_bias: true    # estimate a constant odometry heading bias (rad per metre: wheel-radius mismatch)
   heading_bias_prior_rad_per_m: 0.005   # prior sigma of that bias
-  relinearize_threshold: 0.02    # ISAM2Params: relinearise a variable whose delta exceeds this (rad / m)
+  relinearize_threshold: 0.02    # ISAM2Params: relinearise a yaw (rad) or the heading bias (rad/m) whose delta exceeds this
+  relinearize_threshold_xy_m: 0.1  # ... and a translation (m) whose delta exceeds this
   relinearize_skip: 5            # ... checked every this many updates (1/0.01 is ~10x slower at 2,000 keyframes)
   extra_updates_on_init: 3       # extra iSAM2 iterations after an AP enters the graph
   cov_refresh_keyframes: 10      # marginal covariances for gating are refreshed every this many keyframes
