@@ -14,6 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--bearing-errors", metavar="wiros_real|PATH.yaml", default=None,
+                   help="also write bearings_model_<rx_id>.csv: the true AoAs with a real-data bearing error model "
+                        "(wiros_real: fitted to the WiROS recording; see wiros.sim.bearing_errors)")
     p.set_defaults(func=run)
 
 
@@ -21,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     from wiros.sim.scenarios import generate
 
     summary = generate(args.scenario, args.out, duration_s=args.duration, seed=args.seed,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, bearing_errors=args.bearing_errors)
     for rx_id, n in summary["frames"].items():
         print(f"{rx_id}: {n} frames")
     print(f"wrote {summary['out']}")

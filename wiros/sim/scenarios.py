@@ -9,7 +9,9 @@ Output directory layout:
 - ``aps.yaml``: ``aps: [{id, rx_id, mac, position: [x, y], yaw_deg, array}]``;
 - ``truth.yaml``: every radio (kind, mac, rx_id, position or trajectory, channel) and the true per-chain offsets
   ``offsets: [{rx_id, radio, channel, bw_mhz, phase_rad, delay_s, drift_rad_s}]`` of every recorded tuning;
-- ``truth_<rx_id>.csv``: per frame ``t,tx_mac,seq,aoa_rad,aod_rad,distance_m`` (LoS geometry).
+- ``truth_<rx_id>.csv``: per frame ``t,tx_mac,seq,aoa_rad,aod_rad,distance_m`` (LoS geometry);
+- ``bearings_model_<rx_id>.csv`` (only with ``bearing_errors``): the truth AoAs with a real-data bearing error model's
+  errors, in the bearings CSV format (:func:`wiros.sim.bearing_errors.write_model_bearings`).
 
 rx_id mapping (loopback virtual routers): AP i -> 127.0.1.i, robot j -> 127.0.0.(j+2), unless the scene says otherwise.
 """
@@ -32,14 +34,20 @@ WINDOW_S = 0.5
 
 
 def generate(scene: Scene | str, out_dir: str | Path, *, duration_s: float = 20.0, seed: int = 0,
-             progress: bool = False) -> dict:
-    """Simulate ``scene`` for ``duration_s`` and write the output directory; returns a summary dict."""
+             progress: bool = False, bearing_errors: str | Path | None = None) -> dict:
+    """Simulate ``scene`` for ``duration_s`` and write the output directory; returns a summary dict.
+
+    ``bearing_errors``: ``'wiros_real'`` or a model YAML path; also writes ``bearings_model_<rx_id>.csv``."""
     if not 0 < duration_s <= 24 * 3600:
         raise ParameterError(f"duration must be in (0, 86400] s, got {duration_s}")
     if not isinstance(scene, Scene):
         scene = Scene.load(scene)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    error_model = None
+    if bearing_errors is not None:
+        from wiros.sim.bearing_errors import BearingErrorModel, write_model_bearings
+        error_model = BearingErrorModel.resolve(bearing_errors)
     sim = Simulator(scene, seed=seed, duration_s=duration_s)
     cap = scene.capture or {}
     receivers = [sim.radio(r) for r in cap.get("receivers", [r.id for r in scene.receivers])]
@@ -70,6 +78,12 @@ def generate(scene: Scene | str, out_dir: str | Path, *, duration_s: float = 20.
             for row in truth_rows:
                 f.write(f"{row[0]:.6f},{row[1]},{row[2]},{row[3]:.9f},{row[4]:.9f},{row[5]:.6f}\n")
         tun = sim.tuning(r.id)
+        if error_model is not None:
+            tracks = {b.mac: (sim.trajectory(b.id).t, sim.trajectory(b.id).poses[:, :2]) for b in scene.robots}
+            write_model_bearings(out / f"bearings_model_{r.rx_id}.csv", truth_rows, rx_id=r.rx_id,
+                                 chan=tun.centre_channel, bw_mhz=tun.bw_mhz, linear=r.array.is_y_axis_linear,
+                                 model=error_model, seed=seed, trajectories=tracks,
+                                 receiver_trajectory=tracks.get(r.mac))
         captures.append({"rx_id": r.rx_id, "radio": r.id, "file": name, "channel": tun.channel,
                          "bw_mhz": tun.bw_mhz, "centre_channel": tun.centre_channel, "datagrams": len(records),
                          "frames": len(truth_rows)})
