@@ -8,14 +8,11 @@ Steps (``preprocess``), in order:
    them. Missing chains are *excluded* (their indices are carried in ``rx_chains``), never used as zeros;
 3. Broadcom sub-band rotation correction (:func:`wiros.csi.channels.correct_subband_rotation`);
 4. data-subcarrier selection (:func:`subcarrier_layout` ``data_index``);
-5. sampling-time-offset removal: one linear phase across subcarriers *common to all receive chains* (inter-antenna
-   phase and therefore AoA is untouched) and to all transmit streams (their relative phase carries the AoD), unless
-   the streams' delays differ by more than :data:`CSD_THRESHOLD_S`: then a stream carries a cyclic shift (802.11
-   CSD, 200-600 ns; a phone's second stream sat 120 m away on the range axis in the real WiROS recording), and each
-   stream's own delay is removed. The slope is the angle of the lag-one autocorrelation over adjacent subcarriers
-   summed over the chains (PHY-status positions excluded), so no phase unwrapping is needed and wrapping cannot break
-   it; the delay it removes is the power-weighted mean delay, so relative path lengths of the direct path can be
-   slightly negative;
+5. sampling-time-offset removal: one linear phase across subcarriers *common to all chains* (inter-antenna phase and
+   therefore AoA is untouched). The slope is the angle of the lag-one autocorrelation over adjacent subcarriers
+   summed over all chains (PHY-status positions excluded), so no phase unwrapping is needed and wrapping cannot break
+   it; the delay it removes is the
+   power-weighted mean delay, so relative path lengths of the direct path can be slightly negative;
 6. PHY-status words: the firmware overwrites subcarrier +2 (40/80 MHz) or +28 (20 MHz) with PhyRxStatus. At 40/80
    MHz subcarrier +2 is *interpolated* (complex linear, after step 5 so the phase is nearly flat) from its data
    neighbours −2 and +3; at 20 MHz +28 is the band edge with no upper neighbour, so ±28 are *dropped* (keeping the
@@ -109,33 +106,20 @@ def select_chains(valid: np.ndarray, csi: np.ndarray) -> tuple[np.ndarray, np.nd
     return rx, tx
 
 
-CSD_THRESHOLD_S = 100e-9   # stream delays further apart than this are a cyclic shift, not geometry (< ~10 ns)
-
-
 def remove_sto(csi: np.ndarray, k: np.ndarray, exclude: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """Remove the linear phase across subcarriers common to all receive chains and streams, or per transmit stream
-    when the streams carry cyclic shifts (see module docstring, step 5; ``csi`` is ``(n_sub, n_rx, n_tx)``);
-    returns (csi, removed delay in seconds: the common one, or the strongest stream's).
+    """Remove the common linear phase across subcarriers; returns (csi, removed delay in seconds).
     ``exclude``: positions (into k) not to use, e.g. the PHY-status words (arbitrary values that would otherwise
     dominate the lag product)."""
     adjacent = np.flatnonzero(np.diff(k) == 1)
     if exclude is not None and np.size(exclude):
         bad = np.isin(adjacent, exclude) | np.isin(adjacent + 1, exclude)
         adjacent = adjacent[~bad]
-    lag = np.einsum("kmt,kmt->t", np.conj(csi[adjacent]), csi[adjacent + 1])   # Σ conj(h_k) h_{k+1} per stream
-    if not np.any(lag != 0):
+    lag = np.vdot(csi[adjacent].ravel(), csi[adjacent + 1].ravel())   # Σ conj(h_k) h_{k+1}
+    if lag == 0:
         return csi, 0.0
-    scale = -1.0 / (2.0 * np.pi * SUBCARRIER_SPACING_HZ)
-    common_s = float(np.angle(lag.sum()) * scale)
-    tau_s = np.where(lag != 0, np.angle(lag) * scale, common_s)
-    strong = np.abs(lag) > 0.01 * np.abs(lag).max()
-    if np.ptp(tau_s[strong]) <= CSD_THRESHOLD_S:
-        tau_s = np.full_like(tau_s, common_s)
-        removed = common_s
-    else:
-        removed = float(tau_s[int(np.argmax(np.abs(lag)))])
-    ramp = np.exp(2j * np.pi * SUBCARRIER_SPACING_HZ * np.outer(k, tau_s))             # (n_sub, n_tx)
-    return csi * ramp[:, None, :], removed
+    tau_s = -np.angle(lag) / (2.0 * np.pi * SUBCARRIER_SPACING_HZ)
+    ramp = np.exp(2j * np.pi * k * SUBCARRIER_SPACING_HZ * tau_s)
+    return csi * ramp[:, None, None], float(tau_s)
 
 
 def preprocess(frame, calibration=None, apply_sto: bool = True, rx_allowed: np.ndarray | None = None) -> Prepared:

@@ -33,3 +33,4 @@
     marker_length_m: 1.0                    # arrow length, m
     status_period_s: 1.0                    # period of the status topic, s
     queue_depth: 10                         # depth of the csi subscription queue
+    sigma_floor_deg: -1.0                   # multipath sigma floor added in quadrature, deg (< 0: per bandwidth, 13 at 20 MHz from real rooms; the simulator's scenes need about 6)

@@ -22,7 +22,9 @@ kidnap_at_frac: 0.5
 kidnap_shift_s: 10.0
 # bearing nodes (wiros/config/bearing_node.yaml documents every parameter)
 algorithm: rx_svd
-bearing_params: {rssi_threshold_dbm: -95.0, window: 5, window_s: 1.0, n_theta: 181, n_range: 40,
+# sigma_floor_deg 6.2: the simulator's 20 MHz multipath floor (bench/bench_sigma_floor.py); real rooms need 13
+# (the node's default, bench/RESULTS.md "Real captures"): the simulated links are cleaner than real ones
+bearing_params: {rssi_threshold_dbm: -95.0, window: 5, window_s: 1.0, n_theta: 181, n_range: 40, sigma_floor_deg: 6.2,
                  profile_period_s: 2.0}
 offline_algorithms: []       # algorithms compared offline on the recorded CSI ([] = every registered one)
 offline_max_frames: 200      # frames per algorithm (spread over the run)

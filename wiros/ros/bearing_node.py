@@ -84,6 +84,8 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "marker_length_m": (1.0, "arrow length, m"),
     "status_period_s": (1.0, "period of the status topic, s"),
     "queue_depth": (10, "depth of the csi subscription queue"),
+    "sigma_floor_deg": (-1.0, "multipath sigma floor added in quadrature, deg (< 0: per bandwidth, 13 at 20 MHz "
+                              "from real rooms; the simulator's scenes need about 6)"),
 }
 
 
@@ -126,6 +128,7 @@ def validate_config(values: dict) -> BearingNodeConfig:
         check(math.isfinite(v[name]) and v[name] > 0, f"{name} must be > 0")
     check(math.isfinite(v["profile_period_s"]) and v["profile_period_s"] >= 0, "profile_period_s must be >= 0")
     check(math.isfinite(v["rssi_threshold_dbm"]), "rssi_threshold_dbm must be finite")
+    check(math.isfinite(v["sigma_floor_deg"]) and v["sigma_floor_deg"] <= 90, "sigma_floor_deg must be <= 90")
     check(math.isfinite(v["range_min_m"]) and math.isfinite(v["range_max_m"]) and v["range_min_m"] < v["range_max_m"],
           "range_min_m must be < range_max_m")
     array = tx_array = store = None
@@ -186,7 +189,8 @@ class BearingNode(Node):
                                         window=c.window, window_s=c.window_s, max_transmitters=c.max_transmitters,
                                         ttl_s=c.ttl_s, tx_array=c.tx_array, grid=grid,
                                         require_calibration=c.require_calibration,
-                                        monitor=CalibrationMonitor(c.array))   # stale-after-reboot check
+                                        monitor=CalibrationMonitor(c.array),   # stale-after-reboot check
+                                        sigma_floor_deg=c.sigma_floor_deg if c.sigma_floor_deg >= 0 else None)
         self._stats: dict[tuple[str, int, int], _KeyStats] = {}
         self._bad_messages = 0
         self._warned: set = set()
