@@ -5,10 +5,18 @@ from __future__ import annotations
 import argparse
 
 
+def _shipped_scenes() -> list[str]:
+    """Names of the scenes shipped in wiros/sim/scenes (read from the package files; the simulator is not loaded)."""
+    from importlib import resources
+
+    return sorted(f.name[:-5] for f in (resources.files("wiros") / "sim" / "scenes").iterdir()
+                  if f.name.endswith(".yaml"))
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("sim", help="simulate a scenario into captures, poses, odometry and ground truth",
-                              description="Simulate a shipped scene (calibration, kidnapped, slam, iot, enterprise) "
-                                          "or a scene YAML file into DIR.")
+                              description=f"Simulate a shipped scene ({', '.join(_shipped_scenes())}) or a scene "
+                                          f"YAML file into DIR.")
     p.add_argument("scenario", help="shipped scene name or path of a scene YAML file")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
