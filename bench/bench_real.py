@@ -149,7 +149,6 @@ def setup(root: Path, tmp: Path) -> tuple[Path, Path, dict[str, Path]]:
 
 def run_wiros(name: str, root: Path, tmp: Path, truth, array: Path, aps: Path, cals, extra: list[str],
               localize_extra: list[str]) -> Result:
-    from kidnapped.solver import read_fixes_csv  # noqa: F401  (the CSV formats are the CLI's)
     from wiros.bearing.io import read_bearings_csv
 
     res = Result(name)

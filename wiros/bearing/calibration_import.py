@@ -142,25 +142,23 @@ def pair_offset(frames: Sequence[Prepared], chain: int | None = None, source: st
     chains = sorted(set.intersection(*(set(f.rx_chains.tolist()) for f in frames)) - {0})
     if not chains:
         raise CalibrationImportError(f"{source}: no chain besides chain 0 in every frame")
-    ratios = {}
-    for c in chains:
-        ratios[c] = float(np.median([np.linalg.norm(f.csi[:, list(f.rx_chains).index(c)])
-                                     / max(np.linalg.norm(f.csi[:, list(f.rx_chains).index(0)]), 1e-300)
-                                     for f in frames]))
+    def col(f: Prepared, c: int) -> np.ndarray:                                   # (K, n_tx) of CSI chain c
+        return f.csi[:, int(np.flatnonzero(f.rx_chains == c)[0])]
+
+    ratios = {c: float(np.median([np.linalg.norm(col(f, c)) / max(np.linalg.norm(col(f, 0)), 1e-300)
+                                  for f in frames])) for c in chains}
     if chain is None:
         chain = min(chains, key=lambda c: abs(np.log(max(ratios[c], 1e-12))))
     elif chain not in chains:
         raise CalibrationImportError(f"{source}: chain {chain} is not in every frame (chains {chains})")
-    cross = np.stack([np.sum(f.csi[:, list(f.rx_chains).index(chain)]
-                             * np.conj(f.csi[:, list(f.rx_chains).index(0)]), axis=-1) for f in frames])   # (N, K)
-    unit = cross / np.maximum(np.abs(cross), 1e-300)
-    coherence = float(np.mean(np.abs(unit.mean(axis=0))))
-    per_sub = unit.mean(axis=0)                                                    # (K,)
+    cross = np.stack([np.sum(col(f, chain) * np.conj(col(f, 0)), axis=-1) for f in frames])      # (N, K)
+    per_sub = (cross / np.maximum(np.abs(cross), 1e-300)).mean(axis=0)                         # (K,)
+    coherence = float(np.mean(np.abs(per_sub)))
     k = np.round(frames[0].baseband_hz / SUBCARRIER_SPACING_HZ).astype(int)
-    w = np.abs(per_sub)
-    phase = np.unwrap(np.angle(per_sub * np.conj(per_sub[np.argmin(np.abs(k))])))
-    slope, intercept = np.polyfit(k, phase, 1, w=w)
-    centre = float(np.angle(per_sub[np.argmin(np.abs(k))] * np.exp(1j * intercept)))
+    ref = per_sub[np.argmin(np.abs(k))]                                                       # the band centre
+    phase = np.unwrap(np.angle(per_sub * np.conj(ref)))
+    slope, intercept = np.polyfit(k, phase, 1, w=np.abs(per_sub))
+    centre = float(np.angle(ref * np.exp(1j * intercept)))
     return PairOffset(int(chain), centre, float(-slope / (2 * np.pi * SUBCARRIER_SPACING_HZ)), ratios[chain],
                       coherence, len(frames))
 

@@ -64,12 +64,11 @@ def _plot(path: Path, t, before_deg, after_deg) -> None:
     plt.close(fig)
 
 
-def _check_out(out: Path, key: tuple[str, int, int]) -> Path:
-    from wiros.bearing.calibration import FILE_SUFFIX, calibration_filename
+def _check_out(out: Path) -> Path:
+    """``--out``: a directory (save_calibration names the file) or a ``.wcal.npz`` file."""
+    from wiros.bearing.calibration import FILE_SUFFIX
 
-    if out.is_dir():
-        return out / calibration_filename(*key)
-    if not out.name.endswith(FILE_SUFFIX):
+    if not out.is_dir() and not out.name.endswith(FILE_SUFFIX):
         from wiros.errors import ParameterError
 
         raise ParameterError(f"--out {out}: a calibration file name ends in {FILE_SUFFIX} (or give a directory)")
@@ -94,7 +93,7 @@ def _run_import(args: argparse.Namespace) -> int:
         delays = parse_chain_values(args.import_delay_ns, "delay") if args.import_delay_ns else {}
         cal = calibration_from_offsets(args.rx_id, args.chan, args.bw, array, phases,
                                        {c: v * 1e-9 for c, v in delays.items()}, source="--import-phase")
-    path = save_calibration(cal, _check_out(Path(args.out), cal.key))
+    path = save_calibration(cal, _check_out(Path(args.out)))
     print(f"{cal.key}: imported ({cal.method}) -> {path}")
     return 0
 
@@ -143,7 +142,7 @@ def _run_splitter(args: argparse.Namespace) -> int:
         delays = {o.chain: o.delay_s for o in pairs}
         cal = calibration_from_offsets(key[0], key[1], key[2], array, phases, delays, source="splitter pairs")
         cal.method = "splitter/pairs"
-    path = save_calibration(cal, _check_out(Path(args.out), cal.key))
+    path = save_calibration(cal, _check_out(Path(args.out)))
     print(f"{cal.key}: -> {path}")
     return 0
 

@@ -178,13 +178,9 @@ class BearingErrorModel:
     @classmethod
     def from_yaml(cls, path: str | Path) -> "BearingErrorModel":
         """Load from a YAML file holding the :meth:`to_dict` mapping (optionally under a ``bearing_errors`` key)."""
-        path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise InputFileError(path, "file not found") from None
-        except (OSError, yaml.YAMLError) as exc:
-            raise InputFileError(path, f"cannot read bearing error model: {exc}") from None
+        from wiros.io import read_yaml
+
+        data = read_yaml(path)
         if isinstance(data, dict) and isinstance(data.get("bearing_errors"), dict):
             data = data["bearing_errors"]
         return cls.from_dict(data)

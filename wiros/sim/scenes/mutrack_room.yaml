@@ -5,7 +5,7 @@ description: >-
   single-antenna device per point), 2.4 GHz channel 6, 20 MHz. Compared with the real captures by
   bench/bench_sim_vs_real.py.
 # Notes
-# - Geometry from /work/shared/data/mutrack_campaign/README.md: AP2 (+2.675, 0) yaw 180, AP3 (-2.675, 0) yaw 0,
+# - Geometry from the campaign README (../shared/data/mutrack_campaign/README.md): AP2 (+2.675, 0) yaw 180, AP3 (-2.675, 0) yaw 0,
 #   AP5 (0, -3.625) yaw 90 (yaw = broadside). The routers here sit 0.05 m inside their wall (a router on a wall is
 #   not inside it, and a receiver exactly on a reflecting segment makes the image-source bounce degenerate).
 # - Walls: -0.5 (the scene format's default amplitude coefficient; plasterboard/brick at 2.4 GHz is ~0.3-0.7).
