@@ -96,8 +96,13 @@ def test_quick_demo_end_to_end(tmp_path):
     from wiros.demo.report import SECTIONS
     for sec in SECTIONS:
         assert f'id="{sec}"' in html, sec
+    import matplotlib.image as mpimg
     for img in re.findall(r'src="([^"]+)"', html):
-        assert (d / img).is_file() and (d / img).stat().st_size > 500, img
+        # a drawn image, not a blank one: a small but smooth channel image can compress below 500 bytes, so the
+        # check is on the pixels (several distinct colours), not on the file size
+        px = mpimg.imread(d / img)
+        assert px.ndim == 3 and min(px.shape[:2]) >= 8, (img, px.shape)
+        assert len(np.unique(px.reshape(-1, px.shape[2]), axis=0)) >= 4, img
     assert "floorplan.png" in html and "bearing_cdf.png" in html and "_profile_image.png" in html
     s = json.loads((d / "summary.json").read_text())
     assert s["failure"] is None
