@@ -70,13 +70,16 @@ class UdpSource:
     ``allowed_sources``: router host names or IPv4 addresses; datagrams from any other address are dropped.
     ``accept``: optional predicate on decoded datagrams (the receiver's MAC filter); rejects count as ``mac_filter``.
     ``max_batch``: most datagrams handled per :meth:`read` call, which bounds the time one call takes.
+    ``clock``: the time base of frame stamps, s (default: the kernel's receive time, wall clock). A node on a
+    simulated clock passes its clock: frames are then stamped when read, on that clock.
     """
 
     def __init__(self, bind_address: str = "0.0.0.0", port: int = NEXMON_UDP_PORT,
                  allowed_sources: Iterable[str] = (), *, rcvbuf_bytes: int = DEFAULT_RCVBUF_BYTES,
                  frame_timeout_s: float = 0.05, rx_id: str = "", chip: str | None = None,
                  expected_chains: Iterable[tuple[int, int]] | None = None, max_batch: int = 2048,
-                 accept: Callable[[Datagram], bool] | None = None) -> None:
+                 accept: Callable[[Datagram], bool] | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
         if not 0 <= int(port) <= 65535:
             raise ParameterError(f"UDP port {port} out of range 0..65535")
         if frame_timeout_s <= 0:
@@ -87,6 +90,7 @@ class UdpSource:
         self.chip = chip
         self.max_batch = int(max_batch)
         self.accept = accept
+        self.clock = clock
         self.assembler = FrameAssembler(expected_chains, timeout_s=frame_timeout_s, rx_id=rx_id)
         self.datagrams_received = 0        # every datagram read from the socket
         self.datagrams_decoded = 0         # decoded and accepted into assembly
@@ -131,6 +135,8 @@ class UdpSource:
             if exc.errno == errno.ECONNREFUSED:  # ICMP error queued on the socket: not a datagram
                 return None
             raise
+        if self.clock is not None:
+            return (data + b"\0" if flags & socket.MSG_TRUNC else data), addr[0], self.clock()
         t = time.time()
         for level, kind, blob in anc:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(blob) >= _TIMESPEC.size:
@@ -203,7 +209,7 @@ class UdpSource:
             else:
                 for item in items:
                     frames.extend(self._handle(*item))
-        frames.extend(self.assembler.poll(time.time()))
+        frames.extend(self.assembler.poll(time.time() if self.clock is None else self.clock()))
         return frames
 
     def flush(self) -> list[Frame]:

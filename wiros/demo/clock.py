@@ -1,39 +1,46 @@
-"""``python -m wiros.demo.clock --registry DIR [--lead-s S]``: fix the scene's simulated-time origin.
+"""``python -m wiros.demo.clock --registry DIR [--lag-topic T ...]``: the demo's scene clock.
 
-The virtual routers of a scene share ``DIR/epoch.json`` (:class:`wiros.sim.router.BeaconRegistry`); the first one
-to start writes it. The demo starts this process just before the routers so that simulated time 0 is ``lead_s``
-seconds after the routers are launched (they and the CSI nodes' SSH configuration are up by then). Prints
-``epoch <unix time>`` and waits for SIGINT/SIGTERM.
+Creates the scene's shared clock (``DIR/clock.bin``, :mod:`wiros.sim.simclock`) and its time origin
+(``DIR/epoch.json``), paused at simulated time 0. Simulated time starts when the demo runner writes ``DIR/go``
+(every process of the graph is up by then) and stops for good at ``DIR/hold``; in between it runs at ``--rate`` unless a consumer falls behind:
+the bearing nodes' and the recorder's status (``rf_msgs/CsiStatus.lag_s`` on each ``--lag-topic``) pause it
+(:class:`wiros.demo.pacing.Pacer`). Publishes ``/clock`` (rosgraph_msgs/Clock, ``epoch + t_sim``) for the nodes
+that run with ``use_sim_time``. Prints ``epoch <unix time>`` when ready; on SIGINT/SIGTERM writes
+``DIR/pacing.json`` (pauses, paused wall seconds, worst lag) and exits.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
+from wiros.sim.simclock import CLOCK_FILE, SimClock, SimClockWriter
 
-def write_epoch(registry: Path, lead_s: float) -> float:
+GO_FILE = "go"
+HOLD_FILE = "hold"                   # the runner's end of the run: simulated time stops for good
+PACING_FILE = "pacing.json"
+
+
+def write_epoch(registry: Path, epoch_unix_s: float) -> float:
     """Write ``epoch.json`` (once, atomically); returns the epoch in effect."""
     registry.mkdir(parents=True, exist_ok=True)
     path = registry / "epoch.json"
     if path.exists():
         return float(json.loads(path.read_text())["epoch_unix_s"])
-    epoch = time.time() + lead_s
     tmp = registry / f".epoch.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps({"epoch_unix_s": epoch}))
+    tmp.write_text(json.dumps({"epoch_unix_s": epoch_unix_s}))
     try:
         os.link(tmp, path)               # fails if another writer won the race
     except FileExistsError:
-        epoch = float(json.loads(path.read_text())["epoch_unix_s"])
+        epoch_unix_s = float(json.loads(path.read_text())["epoch_unix_s"])
     finally:
         tmp.unlink()
-    return epoch
+    return epoch_unix_s
 
 
 def read_epoch(registry: Path, timeout_s: float = 0.0) -> float | None:
@@ -48,17 +55,109 @@ def read_epoch(registry: Path, timeout_s: float = 0.0) -> float | None:
             time.sleep(0.05)
 
 
+def open_clock(registry: Path, timeout_s: float = 0.0) -> SimClock | None:
+    """The scene clock of ``registry`` (waiting up to ``timeout_s`` for it to appear), or None."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if (registry / CLOCK_FILE).exists():
+            return SimClock(registry / CLOCK_FILE)
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.05)
+
+
+def start_clock(registry: Path) -> None:
+    """Let the scene clock of ``registry`` run (the demo runner calls this once the graph is up)."""
+    (registry / GO_FILE).touch()
+
+
+def hold_clock(registry: Path) -> None:
+    """Stop the scene clock of ``registry`` for good (the end of a run: the consumers drain what was sent)."""
+    (registry / HOLD_FILE).touch()
+
+
+def read_pacing(registry: Path) -> dict:
+    """What the clock wrote at its end (pauses, paused wall seconds, worst lag), or {}."""
+    try:
+        return json.loads((registry / PACING_FILE).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="wiros.demo.clock", description=__doc__.split("\n\n")[0])
     p.add_argument("--registry", required=True, type=Path)
-    p.add_argument("--lead-s", type=float, default=3.0)
-    args = p.parse_args(argv)
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
-    print(f"epoch {write_epoch(args.registry, args.lead_s):.6f}", flush=True)
-    while not stop.wait(0.5):
+    p.add_argument("--rate", type=float, default=1.0, help="simulated seconds per wall second when nobody lags")
+    p.add_argument("--lag-topic", action="append", default=[], help="a CsiStatus topic whose lag_s paces the clock")
+    p.add_argument("--lag-high-s", type=float, default=0.5)
+    p.add_argument("--lag-low-s", type=float, default=0.15)
+    p.add_argument("--publish-hz", type=float, default=50.0)
+    args, ros_args = p.parse_known_args(argv)
+
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import QoSProfile
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    from rf_msgs.msg import CsiStatus
+    from wiros.demo.pacing import Pacer
+
+    registry = args.registry
+    for stale in (GO_FILE, HOLD_FILE, PACING_FILE, CLOCK_FILE):
+        (registry / stale).unlink(missing_ok=True)
+    epoch = write_epoch(registry, time.time())
+    clock = SimClockWriter(registry / CLOCK_FILE, epoch, rate=0.0)
+    pacer = Pacer(high_s=args.lag_high_s, low_s=args.lag_low_s)
+    state = {"started": False, "running": False}
+
+    rclpy.init(args=[sys.argv[0], *ros_args])
+    node = rclpy.create_node("wiros_scene_clock")
+    pub = node.create_publisher(ClockMsg, "/clock", QoSProfile(depth=10))
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+    def on_status(topic: str):
+        def cb(m: CsiStatus) -> None:
+            pacer.report(f"{topic}|{m.rx_id}|{m.chan}|{m.bw}", m.lag_s, time.monotonic())
+        return cb
+
+    for topic in args.lag_topic:
+        node.create_subscription(CsiStatus, topic, on_status(topic), 50)
+
+    def tick() -> None:
+        if not state["started"]:
+            if not (registry / GO_FILE).exists():
+                return
+            state["started"] = True
+        run = pacer.should_run(time.monotonic()) and not (registry / HOLD_FILE).exists()
+        if run != state["running"]:
+            t = clock.set_rate(args.rate if run else 0.0)
+            state["running"] = run
+            if not run and not pacer.paused:
+                node.get_logger().info(f"scene clock held at t = {t:.2f} s: the run is over")
+            elif not run:
+                lag, who = pacer.worst(time.monotonic())
+                node.get_logger().info(f"scene paused at t = {t:.2f} s: {who.split('|')[0]} lags {lag:.2f} s "
+                                       f"(pause {pacer.stats.pauses})")
+        stamp = clock.stamp_s()
+        m = ClockMsg()
+        m.clock.sec = int(math.floor(stamp))
+        m.clock.nanosec = min(999_999_999, int(round((stamp - math.floor(stamp)) * 1e9)))
+        pub.publish(m)
+
+    node.create_timer(1.0 / args.publish_hz, tick, clock=steady)
+    print(f"epoch {epoch:.6f}", flush=True)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    finally:
+        st = pacer.stats
+        (registry / PACING_FILE).write_text(json.dumps({
+            "pauses": st.pauses, "pause_timeouts": st.timeouts, "paused_wall_s": round(st.paused_wall_s, 3),
+            "worst_lag_s": round(st.worst_lag_s, 3), "t_sim_end_s": round(clock.now_s(), 3)}))
+        node.destroy_node()
+        rclpy.try_shutdown()
     return 0
 
 

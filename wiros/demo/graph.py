@@ -1,9 +1,15 @@
 """The demo's process graph, as a launch config for :mod:`wiros.launch` (written to ``<out>/launch.yaml``).
 
 Start order (stopped in reverse): sim odometry, bearing nodes, SLAM back end, kidnapped localizer, IoT mapper, the
-clock (fixes simulated time 0 far enough ahead for the rest to come up), the virtual routers (one per AP and one on
-the robot, each behind a real sshd when root and /usr/sbin/sshd are available, else the in-process paramiko server)
-and last the CSI nodes (one per router; each listens on its own UDP port and configures its router over SSH).
+scene clock (:mod:`wiros.demo.clock`, paused at simulated time 0 until the runner starts it), the virtual routers
+(one per AP and one on the robot, each behind a real sshd when root and /usr/sbin/sshd are available, else the
+in-process paramiko server) and last the CSI nodes (one per router; each listens on its own UDP port and is ready
+once it has configured its router over SSH).
+
+Every ROS node runs with ``use_sim_time`` on the scene clock's ``/clock``, so every timed decision (scans and
+channel switches, windows, re-anchoring, thinning) is on simulated time; the bearing nodes' and the recorder's lag
+reports pace that clock (it pauses while one of them is behind), and the queues on the CSI path are deep enough to
+hold what arrives before a pause takes effect.
 """
 
 from __future__ import annotations
@@ -25,9 +31,11 @@ NODE_MODULES = {"csi": "wiros.ros.csi_node", "bearing": "wiros.ros.bearing_node"
                 "localizer": "kidnapped.node", "iot": "iot_mapping.node"}
 
 
-# The CSI nodes start after their routers (a node whose first SSH connect fails hits a logging bug in csi_node's
-# router-state callback, see docs/demo.md); simulated time 0 leaves them this long each to come up.
-LEAD_PER_CSI_NODE_S = 3.0
+# The recorder's lag report (rf_msgs/CsiStatus), one of the clock's pacing inputs.
+RECORDER_STATUS_TOPIC = "/demo/recorder_status"
+# Queue depths on the CSI path: about a second of the robot receiver's frames (6 APs + devices at 10 fps), more
+# than arrives between a consumer falling behind and the scene clock pausing (status period + clock tick).
+CSI_QUEUE_DEPTH = 200
 
 
 def module_available(module: str) -> bool:
@@ -158,7 +166,8 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
                   "env": kid_env, "ready": {"log_line": "sim odometry of .* ready", "timeout_s": 60}})
     if nodes["bearing"]:
         for r in plan.routers:
-            params = {"array": r.array, "algorithm": cfg.algorithm, "publish_marker": False, **cfg.bearing_params}
+            params = {"array": r.array, "algorithm": cfg.algorithm, "publish_marker": False, "use_sim_time": True,
+                      "status_period_s": 0.25, "queue_depth": CSI_QUEUE_DEPTH, **cfg.bearing_params}
             procs.append({"name": f"bearing_{r.radio}", "node": {
                 "module": NODE_MODULES["bearing"], "namespace": f"/{r.radio}", "parameters": params,
                 "remappings": {"status": "bearing_status"}}, "ready": {"delay_s": 0.5, "timeout_s": 60}})
@@ -170,14 +179,15 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
                            "bearing_topics": [robot_topic, *ap_topics],
                            # the localizer's fixes re-anchor SLAM after the kidnap (a new segment)
                            "relocalization_topic": "/initialpose" if nodes["localizer"] else "",
-                           "relocalization_status_topic": "/localizer/status" if nodes["localizer"] else ""}}
+                           "relocalization_status_topic": "/localizer/status" if nodes["localizer"] else ""},
+                  "use_sim_time": True}
         _merge_dotted(params, cfg.slam_params)
         procs.append({"name": "slam", "node": {"module": NODE_MODULES["slam"], "parameters": params},
                       "ready": {"log_line": "slam_node:", "timeout_s": 90}})
     if nodes["localizer"]:
         # AP-side BearingEstimates of the robot's frames, known AP positions; fixes on /initialpose
         params = {"node": {"aps_file": str(run / "aps_known.yaml"), "robot_id": robot.mac,
-                           "bearing_topics": ap_topics, "pose_topic": "/initialpose"}}
+                           "bearing_topics": ap_topics, "pose_topic": "/initialpose"}, "use_sim_time": True}
         _merge_dotted(params, cfg.localizer_params)
         procs.append({"name": "localizer", "node": {"module": NODE_MODULES["localizer"], "name": "localizer",
                                                      "parameters": params}, "ready": {"delay_s": 0.5}})
@@ -185,13 +195,14 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
         # robot-side bearings of the devices' frames, triangulated along the SLAM pose (raw odometry without SLAM)
         pose = ({"pose_topic": "/slam_node/pose", "pose_type": "pose_cov"} if nodes["slam"] else
                 {"pose_topic": "/odom", "pose_type": "odometry"})
-        params = {"node": {"robot_id": robot.address, "bearing_topic": robot_topic, **pose}}
+        params = {"node": {"robot_id": robot.address, "bearing_topic": robot_topic, **pose}, "use_sim_time": True}
         _merge_dotted(params, cfg.iot_params)
         procs.append({"name": "iot_mapper", "node": {"module": NODE_MODULES["iot"], "name": "iot_mapper",
                                                       "parameters": params}, "ready": {"delay_s": 0.5}})
+    lag_topics = [f"/{r.radio}/bearing_status" for r in plan.routers] if nodes["bearing"] else []
     procs.append({"name": "clock", "module": "wiros.demo.clock",
-                  "args": ["--registry", str(registry), "--lead-s",
-                           str(cfg.start_lead_s + LEAD_PER_CSI_NODE_S * len(plan.routers))],
+                  "args": ["--registry", str(registry),
+                           *[a for t in [*lag_topics, RECORDER_STATUS_TOPIC] for a in ("--lag-topic", t)]],
                   "ready": {"log_line": "^epoch ", "timeout_s": 30}})
     for r in plan.routers:
         args = ["--id", r.radio, "--scene", str(scene_path), "--address", r.address,
@@ -204,7 +215,8 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
         params = {**_prepare_ssh(r, ssh), "udp_bind_address": "127.0.0.1", "udp_port": r.udp_port,
                   "router_address": r.address, "channel": 36 if not r.is_robot else r.channel, "bw": cfg.bw_mhz,
                   "nss_mask": cfg.nss_mask, "retry_attempts": 20, "retry_base_delay_s": 0.5, "retry_max_delay_s": 2.0,
-                  "ssh_connect_timeout_s": 5.0, "reconfigure_after_s": 15.0}
+                  "ssh_connect_timeout_s": 5.0, "reconfigure_after_s": 15.0, "use_sim_time": True,
+                  "publish_depth": CSI_QUEUE_DEPTH}
         if r.is_robot:
             params.update(cfg.robot_csi_params)
         else:
@@ -212,7 +224,8 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
             params.update(cfg.csi_params)
         procs.append({"name": f"csi_{r.radio}", "node": {"module": NODE_MODULES["csi"], "namespace": f"/{r.radio}",
                                                           "parameters": params},
-                      "ready": {"log_line": "listening on UDP", "timeout_s": 90}})
+                      # ready once its router is configured: simulated time starts with every receiver capturing
+                      "ready": {"log_line": r"router: configure \(startup\) done", "timeout_s": 90}})
     plan.launch = {"name": f"wiros demo {cfg.scenario}", "env": env, "log_dir": str(run / "logs"),
                    "stop": {"sigint_timeout_s": 6, "sigterm_timeout_s": 3}, "processes": procs}
     (out_dir / "launch.yaml").write_text(
@@ -221,4 +234,5 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
     return plan
 
 
-__all__ = ["GraphPlan", "NODE_MODULES", "RouterPlan", "build_graph", "module_available", "ssh_mode"]
+__all__ = ["CSI_QUEUE_DEPTH", "GraphPlan", "NODE_MODULES", "RECORDER_STATUS_TOPIC", "RouterPlan", "build_graph",
+           "module_available", "ssh_mode"]

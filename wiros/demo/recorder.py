@@ -3,12 +3,18 @@
 It discovers topics by type once a second (so it follows the nodes' own topic names) and keeps compact records:
 CSI frames (for the offline algorithm comparison), bearing estimates, status counters, channel switches, poses,
 paths, AP markers, strings, odometry and the latest images of each Image topic. Bounded: at most
-``max_frames_per_rx`` CSI frames per receiver and ``max_images`` images per topic are kept.
+``max_frames_per_rx`` CSI frames per receiver and ``max_images`` images per topic are kept (every message is
+counted).
+
+Lossless by design in the demo: CSI and bearing subscriptions are reliable and deep, and with ``sim_time`` the
+recorder runs on the scene clock and reports how far behind it is (``lag_s`` of an rf_msgs/CsiStatus on
+``status_topic``), which pauses the clock while the recorder catches up (:mod:`wiros.demo.clock`).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 import threading
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -22,6 +28,17 @@ WANTED = {
     "geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Path", "nav_msgs/msg/Odometry",
     "visualization_msgs/msg/MarkerArray", "std_msgs/msg/String",
 }
+
+
+def per_key_totals(keys: dict) -> dict:
+    """A bearing node's status summed over its receiver keys (each key has its own counters)."""
+    total: dict = {"datagrams_received": 0, "frames_published": 0, "drops": {}}
+    for k in keys.values():
+        total["datagrams_received"] += k["datagrams_received"]
+        total["frames_published"] += k["frames_published"]
+        for reason, n in k["drops"].items():
+            total["drops"][reason] = total["drops"].get(reason, 0) + n
+    return total
 
 
 def get_message(kind: str) -> Any:
@@ -47,28 +64,41 @@ def _yaw(q: Any) -> float:
 class Recording:
     """What the recorder kept, by topic."""
 
-    frames: dict = field(default_factory=lambda: defaultdict(list))       # rx_id -> [Frame]
+    frames: dict = field(default_factory=lambda: defaultdict(list))       # rx_id -> [Frame] (after finish())
+    raw_csi: dict = field(default_factory=lambda: defaultdict(list))      # topic -> [serialized Wifi] (while running)
     csi_counts: dict = field(default_factory=lambda: defaultdict(int))    # topic -> messages received
     bearings: dict = field(default_factory=lambda: defaultdict(list))     # topic -> [(t, rx, tx, aoa, sigma, rssi, ch)]
     status: dict = field(default_factory=dict)                            # topic -> last CsiStatus fields
+    status_keys: dict = field(default_factory=dict)                       # topic -> {(rx_id, chan, bw): last fields}
     switches: list = field(default_factory=list)                          # (topic, t, from, to, downtime, reason)
     poses: dict = field(default_factory=lambda: defaultdict(list))        # topic -> [(t, x, y, yaw, sxx, sxy, syy)]
     paths: dict = field(default_factory=dict)                             # topic -> (N, 4) t, x, y, yaw
     markers: dict = field(default_factory=dict)                           # topic -> [(ns, id, type, x, y, sx, text)]
     marker_lines: dict = field(default_factory=dict)                      # topic -> {id: (N, 2) LINE_STRIP points}
-    strings: dict = field(default_factory=lambda: defaultdict(list))      # topic -> [(t_recv, text)]
+    strings: dict = field(default_factory=lambda: defaultdict(list))      # topic -> [(t received, text)]
     odom: dict = field(default_factory=lambda: defaultdict(list))         # topic -> [(t, x, y, yaw)]
     images: dict = field(default_factory=lambda: defaultdict(list))       # topic -> [(t, rgb uint8)]
     image_counts: dict = field(default_factory=lambda: defaultdict(int))
     scans: dict = field(default_factory=lambda: defaultdict(int))
+    csi_age_s: list = field(default_factory=list)                         # scene time at receipt - stamp, per frame
+    bad_csi: int = 0                                                      # kept CSI messages that did not decode
     topics: dict = field(default_factory=dict)                            # topic -> type
 
 
 class Recorder:
     """Start with :meth:`start` (own rclpy context and thread); :meth:`stop` ends it. Thread-safe reads via lock."""
 
-    def __init__(self, max_frames_per_rx: int = 3000, max_images: int = 3) -> None:
+    def __init__(self, max_frames_per_rx: int = 20_000, max_images: int = 3, *, sim_time: bool = False,
+                 status_topic: str = "", queue_depth: int = 1000, scene_clock: Any = None) -> None:
         self.rec = Recording()
+        self.sim_time = sim_time
+        self.status_topic = status_topic
+        self.queue_depth = int(queue_depth)
+        self.lag_max_s = 0.0               # the most a CSI or bearing message lagged the clock since the last report
+        self._clock = None
+        # the demo's scene clock (wiros.sim.simclock.SimClock, or a callable returning one once it exists): when
+        # given, lags are measured on it (the recorder's own ROS clock is itself a few /clock messages behind)
+        self.scene_clock = scene_clock
         self.lock = threading.Lock()
         self.max_frames = max_frames_per_rx
         self.max_images = max_images
@@ -87,33 +117,44 @@ class Recorder:
         if self._thread is not None:
             self._thread.join(timeout=10)
 
+    def subscribed(self) -> set[str]:
+        """The topics subscribed so far."""
+        return set(self._subs)
+
     # -- handlers ------------------------------------------------------------------------------------------------
     def _handler(self, topic: str, kind: str):
-        from wiros.ros.convert import frame_from_wifi_msg
         r = self.rec
 
-        def wifi(m):
+        def wifi(data: bytes):
+            # raw (serialized) subscription: keeping up costs a copy, not a 60 KB deserialisation per frame;
+            # finish() decodes what is kept. The header stamp is the first field after the CDR encapsulation.
+            age = math.nan
+            if len(data) >= 12:
+                sec, nsec = struct.unpack_from("<iI", data, 4)
+                age = self._lag_t(sec + 1e-9 * nsec)
             with self.lock:
                 r.csi_counts[topic] += 1
-                rx = str(m.rx_id)
-                if len(r.frames[rx]) < self.max_frames:
-                    try:
-                        r.frames[rx].append(frame_from_wifi_msg(m))
-                    except Exception:  # noqa: BLE001 - a malformed message is skipped, the count stays
-                        pass
+                if len(r.csi_age_s) < 100_000:
+                    r.csi_age_s.append(age)
+                if len(r.raw_csi[topic]) < self.max_frames:
+                    r.raw_csi[topic].append(bytes(data))
 
         def bearing(m):
+            self._lag(m.header.stamp)
             with self.lock:
                 r.bearings[topic].append((_t(m.header.stamp), str(m.rx_id), _mac(m.txmac), float(m.aoa_rad),
                                           float(m.sigma_aoa_rad), float(m.rssi), int(m.chan)))
 
         def status(m):
+            this = {"rx_id": m.rx_id, "datagrams_received": int(m.datagrams_received),
+                    "frames_published": int(m.frames_published),
+                    "drops": dict(zip(list(m.drop_reasons), [int(c) for c in m.drop_counts])),
+                    "frame_rate_hz": float(m.frame_rate_hz), "state": str(m.state),
+                    "chan": int(m.chan), "message": str(m.message), "lag_s": float(m.lag_s)}
             with self.lock:
-                r.status[topic] = {"rx_id": m.rx_id, "datagrams_received": int(m.datagrams_received),
-                                   "frames_published": int(m.frames_published),
-                                   "drops": dict(zip(list(m.drop_reasons), [int(c) for c in m.drop_counts])),
-                                   "frame_rate_hz": float(m.frame_rate_hz), "state": str(m.state),
-                                   "chan": int(m.chan), "message": str(m.message)}
+                r.status[topic] = this
+                # a bearing node reports once per receiver key (rx_id, chan, bw), each with its own counters
+                r.status_keys.setdefault(topic, {})[(this["rx_id"], this["chan"], int(m.bw))] = this
 
         def switch(m):
             with self.lock:
@@ -171,9 +212,9 @@ class Recorder:
                 r.marker_lines[topic] = strips
 
         def string(m):
-            import time
+            t = self._clock.now().nanoseconds * 1e-9     # the node clock: simulated time in the demo
             with self.lock:
-                r.strings[topic].append((time.time(), str(m.data)))
+                r.strings[topic].append((t, str(m.data)))
 
         return {"rf_msgs/msg/Wifi": wifi, "rf_msgs/msg/BearingEstimate": bearing, "rf_msgs/msg/CsiStatus": status,
                 "rf_msgs/msg/ChannelSwitch": switch, "rf_msgs/msg/AccessPoints": aps, "sensor_msgs/msg/Image": image,
@@ -181,19 +222,82 @@ class Recorder:
                 "nav_msgs/msg/Path": path, "nav_msgs/msg/Odometry": odom,
                 "visualization_msgs/msg/MarkerArray": markers, "std_msgs/msg/String": string}[kind]
 
+    def _lag(self, stamp: Any) -> None:
+        self._lag_t(_t(stamp))
+
+    def _now_stamp_s(self) -> float | None:
+        sc = self.scene_clock
+        if callable(sc):
+            sc = sc()
+            if sc is not None:
+                self.scene_clock = sc
+        if sc is not None:
+            return sc.stamp_s()
+        return self._clock.now().nanoseconds * 1e-9 if self._clock is not None else None
+
+    def _lag_t(self, t: float) -> float:
+        now = self._now_stamp_s()
+        if now is None:
+            return math.nan
+        lag = now - t
+        if lag > self.lag_max_s:
+            self.lag_max_s = lag
+        return lag
+
+    def finish(self) -> None:
+        """Decode the kept CSI messages into frames (``rec.frames[rx_id]``); call after :meth:`stop`."""
+        from rclpy.serialization import deserialize_message
+
+        from rf_msgs.msg import Wifi
+        from wiros.ros.convert import frame_from_wifi_msg
+        with self.lock:
+            raw, self.rec.raw_csi = self.rec.raw_csi, defaultdict(list)
+        for topic, blobs in raw.items():
+            for data in blobs:
+                try:
+                    m = deserialize_message(data, Wifi)
+                    self.rec.frames[str(m.rx_id)].append(frame_from_wifi_msg(m))
+                except Exception:  # noqa: BLE001 - a malformed message is skipped, the count stays
+                    self.rec.bad_csi += 1
+
+    def _status_publisher(self, node: Any):
+        from rf_msgs.msg import CsiStatus
+        pub = node.create_publisher(CsiStatus, self.status_topic, 10)
+
+        def report() -> None:
+            m = CsiStatus()
+            m.header.stamp = node.get_clock().now().to_msg()
+            m.rx_id, m.state = "recorder", "streaming"
+            with self.lock:
+                m.datagrams_received = sum(self.rec.csi_counts.values())
+            m.lag_s, self.lag_max_s = max(0.0, self.lag_max_s), 0.0
+            pub.publish(m)
+        return report
+
     # -- thread --------------------------------------------------------------------------------------------------
     def _run(self) -> None:
         try:
             import rclpy
-            from rclpy.executors import SingleThreadedExecutor
             from rclpy.qos import QoSProfile
+            try:
+                # ~30x the messages per second of SingleThreadedExecutor with the recorder's ~60 subscriptions
+                # (it rebuilds its wait set per callback): 194 vs 5,984 Wifi messages/s on this machine
+                from rclpy.experimental import EventsExecutor as Executor
+            except ImportError:
+                from rclpy.executors import SingleThreadedExecutor as Executor
         except ImportError as exc:
             self.error = f"rclpy unavailable: {exc}"
             return
+        from rclpy.clock import Clock, ClockType
+        from rclpy.parameter import Parameter
         ctx = rclpy.Context()
         rclpy.init(context=ctx)
-        node = rclpy.create_node("wiros_demo_recorder", context=ctx)
-        ex = SingleThreadedExecutor(context=ctx)
+        node = rclpy.create_node("wiros_demo_recorder", context=ctx,
+                                 parameter_overrides=[Parameter("use_sim_time", value=self.sim_time)])
+        self._clock = node.get_clock()
+        if self.status_topic:
+            node.create_timer(0.25, self._status_publisher(node), clock=Clock(clock_type=ClockType.STEADY_TIME))
+        ex = Executor(context=ctx)
         ex.add_node(node)
         import time
         next_scan = 0.0
@@ -205,9 +309,11 @@ class Recorder:
                         kind = next((t for t in types if t in WANTED), None)
                         if kind is None or name in self._subs:
                             continue
-                        depth = 50 if kind in ("rf_msgs/msg/Wifi", "rf_msgs/msg/BearingEstimate") else 10
+                        depth = self.queue_depth if kind in ("rf_msgs/msg/Wifi", "rf_msgs/msg/BearingEstimate",
+                                                             "nav_msgs/msg/Odometry") else 50
                         self._subs[name] = node.create_subscription(get_message(kind), name,
-                                                                    self._handler(name, kind), QoSProfile(depth=depth))
+                                                                    self._handler(name, kind), QoSProfile(depth=depth),
+                                                                    raw=kind == "rf_msgs/msg/Wifi")
                         with self.lock:
                             self.rec.topics[name] = kind
                 ex.spin_once(timeout_sec=0.05)
@@ -220,4 +326,4 @@ class Recorder:
             rclpy.try_shutdown(context=ctx)
 
 
-__all__ = ["Recorder", "Recording", "WANTED"]
+__all__ = ["Recorder", "Recording", "WANTED", "per_key_totals"]

@@ -14,10 +14,15 @@ from typing import Any
 
 import numpy as np
 
+from wiros.demo.recorder import per_key_totals
+
 SECTIONS = ("summary", "acceptance", "path", "maps", "bearing-cdf", "profiles", "channel-switches", "packets")
 RELOC_OK_M = 1.0          # re-localised: localizer error below this ...
 RELOC_HOLD_S = 2.0        # ... for this long
 PATH_BREAK_M = 2.0        # SLAM path points further apart than this are a re-anchor: not joined in the plots
+
+
+KIDNAP_MARGIN_S = 0.1          # samples this close before the teleport count neither before nor after it
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -93,7 +98,8 @@ def _track_errors(a: dict, key: str, rows, sim, robot: str, epoch: float) -> tup
 
 
 def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir: Path, *, failure: str | None = None,
-            wall_s: float = math.nan, children: list | None = None, recorder_error: str | None = None) -> dict:
+            wall_s: float = math.nan, children: list | None = None, recorder_error: str | None = None,
+            pacing: dict | None = None) -> dict:
     """Everything the report shows, from the run (see the module docstring)."""
     from wiros.demo.scenario import apply_kidnap
     from wiros.sim import Scene, Simulator
@@ -112,6 +118,8 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     epoch = epoch if epoch is not None else math.nan
     a["epoch"] = epoch
     k_at = plan.kidnap.at_s if plan.kidnap else math.inf
+    # "before the kidnap" ends a little early: a sample stamped within a few ms of the teleport may already see it
+    k_pre = k_at - KIDNAP_MARGIN_S
 
     # robot path: truth, odometry, SLAM
     odom = np.array(rec.odom.get("/odom", []), float).reshape(-1, 4)
@@ -120,7 +128,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
         truth = sim.trajectory(robot).pose_at(t)
         a["truth"] = np.column_stack([t, truth])
         a["odom"] = np.column_stack([t, odom[:, 1:]])
-        pre = t < k_at
+        pre = t < k_pre
         e_odom = np.hypot(*(odom[:, 1:3] - truth[:, :2]).T)
         summary["odometry_ate_pre_kidnap_m"] = _rmse(e_odom[pre])
         if (~pre).any():
@@ -131,7 +139,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     slam_topic = _topic(rec.poses, "slam", "pose")
     if slam_topic and len(rec.poses[slam_topic]):
         t, e = _track_errors(a, "slam", rec.poses[slam_topic], sim, robot, epoch)
-        summary["slam_ate_pre_kidnap_m"] = _rmse(e[t < k_at])
+        summary["slam_ate_pre_kidnap_m"] = _rmse(e[t < k_pre])
         if (t >= k_at).any():
             summary["slam_ate_post_kidnap_m"] = _rmse(e[t >= k_at])
         summary["slam_ate_all_m"] = _rmse(e)
@@ -144,8 +152,8 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     path_topic = _topic(rec.paths, "slam")
     if path_topic and len(rec.paths[path_topic]):
         t, e = _track_errors(a, "slam_path", rec.paths[path_topic], sim, robot, epoch)
-        if (t < k_at).any():
-            summary["slam_path_ate_pre_kidnap_m"] = _rmse(e[t < k_at])
+        if (t < k_pre).any():
+            summary["slam_path_ate_pre_kidnap_m"] = _rmse(e[t < k_pre])
         summary["slam_path_ate_all_m"] = _rmse(e)
         if summary.get("slam_path_ate_pre_kidnap_m", 0) > 0 and "odometry_ate_pre_kidnap_m" in summary:
             summary["slam_path_gain_pre_kidnap_x"] = (summary["odometry_ate_pre_kidnap_m"]
@@ -242,7 +250,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     for r in plan.routers:
         ns = f"/{r.radio}"
         st = rec.status.get(f"{ns}/status", {})
-        bst = rec.status.get(f"{ns}/bearing_status", {})
+        bst = per_key_totals(rec.status_keys.get(f"{ns}/bearing_status", {}))
         got = rec.csi_counts.get(f"{ns}/csi", 0)
         drops = dict(st.get("drops", {}))
         packets.append({"receiver": r.radio, "rx_id": r.address, "datagrams": st.get("datagrams_received", 0),
@@ -256,6 +264,18 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     summary["csi_drops"] = sum(sum(p["csi_drops"].get(k, 0) for k in p["csi_drops"] if k != "mac_filter")
                                for p in packets)
     summary["bearings_published"] = sum(p["bearings_out"] for p in packets)
+    summary["bearings_recorded"] = sum(p["bearings_recorded"] for p in packets)
+    ages = np.asarray([x for x in rec.csi_age_s if math.isfinite(x)], float)
+    if ages.size:       # scene time when the recorder got a CSI frame minus its stamp: stamping + delivery delay
+        summary["csi_stamp_age_p50_s"] = round(float(np.median(ages)), 4)
+        summary["csi_stamp_age_p95_s"] = round(float(np.percentile(ages, 95)), 4)
+    # the scene clock's pacing: how often and how long it waited for a consumer (wiros.demo.clock)
+    for key, name in (("pauses", "clock_pauses"), ("paused_wall_s", "clock_paused_wall_s"),
+                      ("worst_lag_s", "worst_consumer_lag_s"), ("pause_timeouts", "clock_pause_timeouts")):
+        if pacing and key in pacing:
+            summary[name] = pacing[key]
+    if math.isfinite(wall_s) and wall_s > 0:
+        summary["sim_rate_x"] = round(duration_s / wall_s, 3)
     summary["processes_exit_codes"] = {c.spec.name: c.exit_code for c in (children or [])}
     a["summary"] = summary
     a["acceptance"] = acceptance_checks(a)
@@ -324,6 +344,12 @@ def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
         add("re-localized after the kidnap (s)", f"within the run, error < {RELOC_OK_M:g} m for {RELOC_HOLD_S:g} s "
             "(#7, every scene)", v, math.isfinite(v), "never re-localized")
     add("CSI drops (excluding MAC-filtered)", "0 (#7, every scene)", s.get("csi_drops"), s.get("csi_drops") == 0)
+    if s.get("frames_published"):
+        used = f"{s['frames_recorded']}/{s['frames_published']} frames, " \
+               f"{s.get('bearings_recorded', 0)}/{s.get('bearings_published', 0)} bearings"
+        add("published CSI frames and bearings the report used", "all (#19, every scene)", used,
+            s["frames_recorded"] >= s["frames_published"]
+            and s.get("bearings_recorded", 0) >= s.get("bearings_published", 0))
     return rows
 
 
@@ -471,7 +497,13 @@ def summary_rows(a: dict) -> list[tuple[str, str]]:
                        ("channel_switches", "channel switches"), ("frames_published", "CSI frames published"),
                        ("frames_recorded", "CSI frames recorded (demo subscriber)"),
                        ("csi_drops", "CSI drops (excluding MAC-filtered)"),
-                       ("bearings_published", "bearings published")):
+                       ("bearings_published", "bearings published"),
+                       ("bearings_recorded", "bearings recorded (demo subscriber)"),
+                       ("sim_rate_x", "simulated / wall time (x)"), ("clock_pauses", "scene clock pauses"),
+                       ("clock_paused_wall_s", "scene clock paused, wall (s)"),
+                       ("worst_consumer_lag_s", "worst consumer lag (s)"),
+                       ("csi_stamp_age_p50_s", "CSI frame age at the recorder, median (s)"),
+                       ("csi_stamp_age_p95_s", "CSI frame age at the recorder, p95 (s)")):
         if key in s:
             rows.append((label, _fmt(s[key])))
         elif key.startswith(("slam", "aps", "ap_")) and "slam" in a["missing"]:

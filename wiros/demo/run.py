@@ -10,8 +10,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from wiros.demo.clock import read_epoch
-from wiros.demo.graph import build_graph
+from wiros.demo.clock import hold_clock, open_clock, read_epoch, read_pacing, start_clock
+from wiros.demo.graph import RECORDER_STATUS_TOPIC, build_graph
 from wiros.demo.recorder import Recorder
 from wiros.demo.scenario import DemoConfig, derive_scene
 
@@ -48,19 +48,26 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
     sup = Supervisor(launch, out_dir / "run", sink=sys.stdout if verbose else None)
     os.environ.update(sup.ros_env)        # the recorder joins the graph with the same isolation as the children
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    rec = Recorder().start()
+    rec = Recorder(sim_time=True, status_topic=RECORDER_STATUS_TOPIC,
+                   scene_clock=lambda: open_clock(plan.registry)).start()
     failure = None
     t_wall0 = time.monotonic()
     with forward_signals(sup):
         try:
             _start_with_progress(sup, progress)
-            epoch = read_epoch(plan.registry, timeout_s=5.0)
-            failure = _run_with_progress(sup, rec, epoch, duration_s, progress)
+            _wait_subscribed(rec, plan)
+            time.sleep(cfg.start_lead_s)
+            start_clock(plan.registry)
+            failure = _run_with_progress(sup, rec, plan.registry, duration_s, progress)
+            if failure is None:
+                hold_clock(plan.registry)
+                _drain(rec, plan)
         except Exception as exc:  # noqa: BLE001 - every failure ends in a clean stop and a report saying why
             failure = f"{type(exc).__name__}: {exc}"
         finally:
             sup.stop()
             rec.stop()
+            rec.finish()
     wall_s = time.monotonic() - t_wall0
     if failure is None and sup.failure:
         failure = sup.failure
@@ -69,7 +76,7 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
     _dump_recording(rec.rec, out_dir / "run")
     from wiros.demo.report import analyse, print_summary, write_report
     analysis = analyse(cfg, plan, rec, epoch, duration_s, out_dir, failure=failure, wall_s=wall_s,
-                       children=sup.children, recorder_error=rec.error)
+                       children=sup.children, recorder_error=rec.error, pacing=read_pacing(plan.registry))
     report = write_report(analysis, out_dir)
     print_summary(analysis)
     print(f"wiros demo: report {report}" + (f"; leftover processes {left}" if left else "; no process left behind"))
@@ -119,15 +126,46 @@ def _start_with_progress(sup, progress: bool) -> None:
             bar.close()
 
 
-def _run_with_progress(sup, rec: Recorder, epoch: float | None, duration_s: float, progress: bool) -> str | None:
-    """Monitor until simulated time reaches ``duration_s`` (plus the frame timeout); returns a failure or None."""
+def _wait_subscribed(rec: Recorder, plan, timeout_s: float = 15.0) -> None:
+    """Until the recorder has subscribed to every receiver's CSI and bearing topics (it discovers them once a
+    second): simulated time must not start before the recorder hears the first frames."""
+    want = {f"/{r.radio}/csi" for r in plan.routers}
+    if plan.nodes.get("bearing"):
+        want |= {f"/{r.radio}/bearing_estimate" for r in plan.routers}
+    deadline = time.monotonic() + timeout_s
+    while not want <= rec.subscribed() and time.monotonic() < deadline and rec.error is None:
+        time.sleep(0.1)
+
+
+def _drain(rec: Recorder, plan, timeout_s: float = 10.0) -> None:
+    """After the scene clock is held: until the recorder has every CSI frame the CSI nodes report published (their
+    status comes every status period), so the report is computed from all of them."""
+    deadline = time.monotonic() + timeout_s
+    time.sleep(1.0)                       # one status period of every node after the hold
+    while time.monotonic() < deadline:
+        with rec.lock:
+            behind = [r.radio for r in plan.routers
+                      if rec.rec.csi_counts.get(f"/{r.radio}/csi", 0)
+                      < rec.rec.status.get(f"/{r.radio}/status", {}).get("frames_published", 0)]
+        if not behind:
+            return
+        time.sleep(0.2)
+
+
+def _run_with_progress(sup, rec: Recorder, registry: Path, duration_s: float, progress: bool) -> str | None:
+    """Monitor until simulated time reaches ``duration_s`` (plus the frame timeout); returns a failure or None.
+
+    No wall-clock deadline on the scene itself (on a loaded machine the clock runs slower on purpose); only a
+    clock that never starts or stops advancing for a minute is a failure."""
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=round(duration_s, 1), desc="simulating", unit="sim s", bar_format="{l_bar}{bar}| "
                    "{n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}] {postfix}", mininterval=_bar_interval_s())
-    start = epoch if epoch is not None else time.time()
-    deadline = time.monotonic() + max(30.0, 3 * duration_s + 30)
+    clock = open_clock(registry, timeout_s=10.0)
+    if clock is None:
+        return f"the scene clock did not appear in {registry}"
+    stalled_since, last_t = time.monotonic(), -1.0
     last_draw = -float("inf")
     try:
         while not sup.stop_requested:
@@ -135,7 +173,9 @@ def _run_with_progress(sup, rec: Recorder, epoch: float | None, duration_s: floa
             if msg is not None:
                 sup.failure = msg
                 return msg
-            t_sim = time.time() - start
+            t_sim = clock.now_s()
+            if t_sim > last_t:
+                stalled_since, last_t = time.monotonic(), t_sim
             if bar is not None and time.monotonic() - last_draw >= bar.mininterval:
                 last_draw = time.monotonic()
                 with rec.lock:
@@ -146,8 +186,8 @@ def _run_with_progress(sup, rec: Recorder, epoch: float | None, duration_s: floa
                 bar.refresh()
             if t_sim >= duration_s + 0.5:
                 return None
-            if time.monotonic() > deadline:
-                return f"the run did not reach {duration_s} s of simulated time in time"
+            if time.monotonic() - stalled_since > 60.0:
+                return f"the scene clock stopped at {t_sim:.1f} s of {duration_s} s for a minute (a consumer hung?)"
             time.sleep(0.2)
         return "stopped by a signal" if sup.stop_requested else None
     finally:

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rf_msgs.msg import Bearing as BearingMsg
 from rf_msgs.msg import BearingEstimate, CsiStatus, Profile as ProfileMsg, Wifi
@@ -195,6 +196,7 @@ class BearingNode(Node):
         self._bad_messages = 0
         self._warned: set = set()
         self._last_image_t: dict[str, float] = {}
+        self._lag_max_s = 0.0              # the most a frame lagged the node clock since the last status
         self.pub_bearing = self.create_publisher(BearingMsg, "bearing", 10)
         self.pub_estimate = self.create_publisher(BearingEstimate, "bearing_estimate", 10)
         self.pub_marker = self.create_publisher(Marker, "bearing_marker", 10)
@@ -204,7 +206,8 @@ class BearingNode(Node):
         self.pub_channel_info = self.create_publisher(ProfileMsg, "channel/info", 3)
         self.pub_status = self.create_publisher(CsiStatus, "status", 10)
         self.create_subscription(Wifi, "csi", self._on_csi, c.queue_depth)
-        self.create_timer(c.status_period_s, self._publish_status)
+        # status on the steady clock: under use_sim_time a paused scene clock must still hear how far behind we are
+        self.create_timer(c.status_period_s, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
         n_cal = len(c.calibrations) if c.calibrations is not None else 0
         self.get_logger().info(f"bearing node ready: algorithm {c.algorithm}, array {c.array.name}, "
                                f"{n_cal} calibration(s), window {c.window}")
@@ -229,10 +232,14 @@ class BearingNode(Node):
         key = (frame.rx_id, int(frame.chan), int(frame.bw_mhz))
         st = self._key_stats(key)
         st.frames_in += 1
+        lag_s = self.get_clock().now().nanoseconds * 1e-9 - frame.t
+        if lag_s > self._lag_max_s:
+            self._lag_max_s = lag_s
         c = self.cfg
         now = time.monotonic()
+        # image thinning on the frames' own time: the same frames get images however the node is scheduled
         want_images = (c.publish_profile or c.publish_channel) and \
-            now - self._last_image_t.get(frame.txmac, -math.inf) >= c.profile_period_s
+            frame.t - self._last_image_t.get(frame.txmac, -math.inf) >= c.profile_period_s
         b = self.pipeline.process(frame, with_profile=bool(want_images and c.publish_profile))
         self._check_calibration(key)
         while self.pipeline.newly_stale:
@@ -256,7 +263,7 @@ class BearingNode(Node):
         if c.publish_marker:
             self.pub_marker.publish(self._marker(b, header))
         if want_images:
-            self._last_image_t[frame.txmac] = now
+            self._last_image_t[frame.txmac] = frame.t
             if len(self._last_image_t) > c.max_transmitters:
                 self._last_image_t.pop(next(iter(self._last_image_t)))
             self._publish_images(frame, b, header, key)
@@ -383,6 +390,7 @@ class BearingNode(Node):
             m.drop_counts = [int(drops[r]) for r in m.drop_reasons]
             recent = [t for t in st.times if now - t <= RATE_WINDOW_S]
             m.frame_rate_hz = len(recent) / RATE_WINDOW_S
+            m.lag_s = max(0.0, self._lag_max_s)
             loaded = store is not None and key[0] != "" and store.resolve(*key) is not None
             stale = loaded and self.pipeline.monitor is not None and self.pipeline.monitor.is_stale(key)
             m.calibration_loaded = bool(loaded)
@@ -393,6 +401,7 @@ class BearingNode(Node):
             if stale:
                 m.message = f"calibration for ({key[0]}, {key[1]}, {key[2]}) is stale (router reboot?): recalibrate"
             self.pub_status.publish(m)
+        self._lag_max_s = 0.0
 
 
 def main(args: list[str] | None = None) -> int:

@@ -30,6 +30,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rf_msgs.msg import AccessPoints, ChannelSwitch, CsiStatus, Rssi, Station, Wifi
 from rf_msgs.srv import ConfigureCSI
@@ -90,6 +91,7 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "retry_base_delay_s": (0.5, "first retry delay, doubled per attempt, s"),
     "retry_max_delay_s": (10.0, "cap of the retry delay, s"),
     "status_period_s": (1.0, "period of the status topic, s"),
+    "publish_depth": (10, "history depth of the csi publisher (reliable: how far a subscriber may fall behind)"),
     "reconfigure_after_s": (10.0, "re-apply the router configuration after this long without frames, s (0 = off;"
                                   " recovers from a router reboot)"),
     "service_timeout_s": (60.0, "how long configure_csi waits for the router, s"),
@@ -160,6 +162,7 @@ def validate_config(values: dict, env: dict | None = None, node_name: str = NODE
           "reconfigure_after_s must be >= 0")
     check(v["retry_base_delay_s"] >= 0, "retry_base_delay_s must be >= 0")
     check(1 <= v["retry_attempts"] <= 100, "retry_attempts must be in 1..100")
+    check(1 <= v["publish_depth"] <= 10_000, "publish_depth must be in 1..10000")
     try:
         SwitchConfig(v["switch_margin_db"], v["switch_min_dwell_s"], v["switch_stale_after_s"], 1.0,
                      v["switch_bw"] or None).validate()
@@ -244,8 +247,11 @@ class CsiNode(Node):
         self._last_apply_t = time.monotonic()
         self._apply_pending: Future | None = None
 
+        # every stamp and timed decision (frames, scans, switches, the watchdog) on the node clock: wall time on a
+        # robot, the scene's simulated time under use_sim_time (the demo)
         source = UdpSource(c.udp_bind_address, c.udp_port, [c.router_ip], rcvbuf_bytes=c.udp_rcvbuf_bytes,
-                           frame_timeout_s=c.frame_timeout_s, rx_id=c.rx_id, expected_chains=c.expected_chains)
+                           frame_timeout_s=c.frame_timeout_s, rx_id=c.rx_id, expected_chains=c.expected_chains,
+                           clock=self._now_s if self._sim_time() else None)
         self.receiver = CsiReceiver(source, self._capture.mac_filter)
         self.receiver.set_expected_channel(c.channel, c.bw)
         host, port = source.address
@@ -255,14 +261,15 @@ class CsiNode(Node):
         self.policy = ChannelSwitchPolicy(SwitchConfig(c.switch_margin_db, c.switch_min_dwell_s,
                                                        c.switch_stale_after_s, 1.0, c.switch_bw or None))
 
-        self.pub_csi = self.create_publisher(Wifi, "csi", 10)
+        self.pub_csi = self.create_publisher(Wifi, "csi", c.publish_depth)
         self.pub_rssi = self.create_publisher(Rssi, "rssi", 10)
         self.pub_status = self.create_publisher(CsiStatus, "status", 10)
         self.pub_aps = self.create_publisher(AccessPoints, "aps", 3)
         self.pub_switch = self.create_publisher(ChannelSwitch, "channel_switch", 10)
         self._service_group = MutuallyExclusiveCallbackGroup()
         self.create_service(ConfigureCSI, "configure_csi", self._on_configure, callback_group=self._service_group)
-        self.create_timer(c.status_period_s, self._publish_status)
+        # steady: the status (and its watchdog) keeps running while a simulated clock is paused
+        self.create_timer(c.status_period_s, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self.worker: RouterWorker | None = None
@@ -340,7 +347,7 @@ class CsiNode(Node):
             old = self._capture
         channel_changes = (cap.channel, cap.bw) != (old.channel, old.bw)
         if measure and channel_changes:
-            self.meter.begin(old.channel, cap.channel, cap.bw, target_mac, reason, time.time())
+            self.meter.begin(old.channel, cap.channel, cap.bw, target_mac, reason, self._now_s())
         self.receiver.set_mac_filter(cap.mac_filter)
         try:
             self._configure_router(client, cap)
@@ -366,7 +373,7 @@ class CsiNode(Node):
         limit = self.cfg.reconfigure_after_s
         if self.worker is None or limit <= 0 or (self._apply_pending and not self._apply_pending.done()):
             return
-        silent_for = time.time() - last_frame_t if last_frame_t is not None else math.inf
+        silent_for = self._now_s() - last_frame_t if last_frame_t is not None else math.inf
         if silent_for >= limit and time.monotonic() - self._last_apply_t >= limit:
             with self._capture_lock:
                 cap = self._capture
@@ -380,12 +387,12 @@ class CsiNode(Node):
     def _scan_now(self, client: RouterClient) -> None:
         with self._capture_lock:
             cap = self._capture
-        t0 = time.time()
+        t0, wall0 = self._now_s(), time.monotonic()
         result = client.scan(settle_s=self.cfg.scan_settle_s, reapply=False)
         self._configure_router(client, cap)   # a scan leaves monitor mode: resume capture at once
-        t = time.time()
+        t = self._now_s()
         self.get_logger().info(f"scan: {len(result.aps_5g)} APs at 5 GHz, {len(result.aps_2g)} at 2.4 GHz; "
-                               f"capture interrupted {t - t0:.2f} s")
+                               f"capture interrupted {t - t0:.2f} s ({time.monotonic() - wall0:.2f} s wall)")
         msg = AccessPoints()
         msg.header.stamp = _stamp(t)
         msg.header.frame_id = self.cfg.rx_id
@@ -398,7 +405,7 @@ class CsiNode(Node):
         if not self.cfg.auto_switch:
             return
         self.policy.observe_scan(result.all, t)
-        decision = self.policy.decide(time.time())
+        decision = self.policy.decide(self._now_s())
         if decision is None:
             return
         try:
@@ -411,11 +418,11 @@ class CsiNode(Node):
                                f"({decision.reason}, {decision.target.rssi_dbm:.0f} dBm)")
         self._apply_now(client, _Capture(decision.to_channel, decision.bw_mhz, mac), decision.reason,
                         target_mac=decision.target.mac)
-        self.policy.commit(decision, time.time())
+        self.policy.commit(decision, self._now_s())
 
     def _publish_switch(self, rec: SwitchRecord) -> None:
         m = ChannelSwitch()
-        m.header.stamp = _stamp(rec.t_first_new if rec.t_first_new is not None else time.time())
+        m.header.stamp = _stamp(rec.t_first_new if rec.t_first_new is not None else self._now_s())
         m.header.frame_id = self.cfg.rx_id
         m.rx_id = self.cfg.rx_id
         m.from_channel = rec.from_channel if rec.from_channel is not None else -1
@@ -496,13 +503,13 @@ class CsiNode(Node):
 
     # --- status ------------------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
-        rec = self.meter.expire(time.time())
+        rec = self.meter.expire(self._now_s())
         if rec is not None:
             self._publish_switch(rec)
-        s = self.receiver.stats()
+        s = self.receiver.stats(self._now_s())
         self._watchdog(s.last_frame_t)
         m = CsiStatus()
-        m.header.stamp = _stamp(time.time())
+        m.header.stamp = _stamp(self._now_s())
         m.header.frame_id = self.cfg.rx_id
         m.rx_id = self.cfg.rx_id
         m.datagrams_received, m.frames_published = s.datagrams_received, s.frames_emitted
@@ -527,6 +534,13 @@ class CsiNode(Node):
         m.message = self._router_message
         m.calibration_loaded, m.calibration_state = False, "none"
         self.pub_status.publish(m)
+
+    def _now_s(self) -> float:
+        """The node clock, s (simulated time under use_sim_time)."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _sim_time(self) -> bool:
+        return bool(self.get_parameter("use_sim_time").value)
 
     def shutdown(self) -> None:
         """Stop reception and router control; stop a running beacon (best effort, bounded)."""

@@ -41,6 +41,7 @@ from wiros.csi.channels import decode_chanspec, encode_chanspec
 from wiros.csi.errors import BadChanspec
 from wiros.errors import ParameterError, WirosError
 from wiros.sim.router_args import add_arguments
+from wiros.sim.simclock import SimClock
 
 NEXMON_PORT = 5500
 IFACES = {"eth6": 5.0, "eth5": 2.4}           # interface -> band (GHz)
@@ -775,7 +776,8 @@ class Emitter:
 
     def __init__(self, router: VirtualRouter, address: str, dest: tuple[str, int], *, epoch_unix_s: float,
                  time_scale: float = 1.0, tick_s: float = 0.02, registry: BeaconRegistry | None = None,
-                 window_s: float = EMIT_WINDOW_S, max_lag_s: float = MAX_LAG_S) -> None:
+                 window_s: float = EMIT_WINDOW_S, max_lag_s: float = MAX_LAG_S,
+                 sim_clock: SimClock | None = None) -> None:
         self.router = router
         self.address = require_loopback(address, "router address")
         self.dest = (require_loopback(dest[0], "UDP destination"), int(dest[1]))
@@ -789,6 +791,7 @@ class Emitter:
         self.window_s = float(window_s)
         self.max_lag_s = float(max_lag_s)
         self.registry = registry
+        self.sim_clock = sim_clock           # a scene clock (the demo's, which can pause) instead of the epoch
         self.sent = 0
         self.skipped_s = 0.0
         self.skips = 0
@@ -800,6 +803,8 @@ class Emitter:
         self._thread = threading.Thread(target=self._run, daemon=True, name="emitter")
 
     def sim_time(self) -> float:
+        if self.sim_clock is not None:
+            return self.sim_clock.now_s()
         return (time.time() - self.epoch) * self.time_scale
 
     def start(self) -> "Emitter":
@@ -900,7 +905,7 @@ class RouterProcess:
             self._closers.append(self.control.close)
             self.emitter = Emitter(self.router, cfg.address, parse_hostport(cfg.udp_dest, "UDP destination"),
                                    epoch_unix_s=self.registry.epoch(), time_scale=cfg.time_scale,
-                                   registry=self.registry).start()
+                                   registry=self.registry, sim_clock=SimClock.find(self.registry.dir)).start()
             self._closers.append(self.emitter.close)
             self.router.sim_time = self.emitter.sim_time
             self.ssh = self._start_ssh()

@@ -20,3 +20,5 @@ string message              # human readable detail of the state
 
 bool calibration_loaded     # a phase calibration for (rx_id, chan, bw) is loaded
 string calibration_state    # e.g. "none", "loaded", "stale", "collecting"
+
+float64 lag_s               # the most any input processed since the last status lagged the node's clock, s (0: idle)
