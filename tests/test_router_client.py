@@ -11,6 +11,7 @@ import logging
 import queue
 import socket
 import threading
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -323,3 +324,25 @@ def test_backoff_grows_and_is_capped():
     p = RetryPolicy(attempts=10, base_delay_s=0.5, max_delay_s=4.0, jitter=0.25)
     assert [p.delay_s(k, rng=lambda: 0.5) for k in range(5)] == [0.5, 1.0, 2.0, 4.0, 4.0]
     assert p.delay_s(1, rng=lambda: 0.0) == pytest.approx(0.75) and p.delay_s(1, rng=lambda: 1.0) == 1.25
+
+
+def test_router_worker_reports_busy_around_every_operation_even_a_failing_one():
+    from wiros.csi.router import RetryPolicy, RouterWorker
+    events: list = []
+    class Client:                 # the worker only hands it to the operations and closes it on stop
+        def close(self) -> None:
+            pass
+    w = RouterWorker(Client(), RetryPolicy(1, 0.0, 0.0), on_busy=lambda b: events.append(("busy", b)),
+                     on_state=lambda s, m: events.append(("state", s)))
+    try:
+        assert w.submit("ok", lambda c: events.append(("run", 1)) or 7).result(5) == 7
+        bad = w.submit("bad", lambda c: (_ for _ in ()).throw(ValueError("boom")))
+        with pytest.raises(ValueError):
+            bad.result(5)
+        deadline = time.monotonic() + 5
+        while len(events) < 7 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        w.stop()
+    assert events == [("busy", True), ("run", 1), ("state", "ok"), ("busy", False),
+                      ("busy", True), ("state", "error"), ("busy", False)]

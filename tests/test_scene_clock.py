@@ -155,3 +155,17 @@ def test_a_router_emits_nothing_while_the_scene_clock_is_paused(tmp_path):
     finally:
         emitter.close()
         sink.close()
+
+
+def test_a_router_command_holds_the_clock_at_once_until_it_ends():
+    p = Pacer(high_s=0.5, low_s=0.15, stale_s=3.0, max_pause_s=10.0)
+    p.report("/robot/status|127.0.0.2", 0.0, wall_s=0.0, hold=True)     # a scan starts: no hysteresis, stop now
+    assert not p.should_run(0.0) and p.stats.holds == 1
+    assert p.holders(0.5) == ["/robot/status|127.0.0.2"]
+    p.report("/ap1/bearing_status|127.0.1.1|36|20", 0.05, wall_s=0.6)
+    assert not p.should_run(0.6)                                        # still held
+    p.report("/robot/status|127.0.0.2", 0.0, wall_s=1.0, hold=False)    # the scan is over
+    assert p.should_run(1.0) and p.stats.timeouts == 0
+    p.report("/robot/status|127.0.0.2", 0.0, wall_s=2.0, hold=True)     # a command that never reports its end
+    assert not p.should_run(2.0)
+    assert p.should_run(5.5)                                            # its hold went stale: the scene goes on

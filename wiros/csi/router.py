@@ -455,15 +455,18 @@ class RouterWorker:
     """Runs router operations one at a time on a background thread, each with :func:`with_retries`.
 
     ``submit(name, fn)`` returns a :class:`concurrent.futures.Future`; ``fn`` receives the :class:`RouterClient`.
-    ``on_state(state, message)`` reports ``"ok"``, ``"reconnecting"`` or ``"error"``. The queue is bounded: when it
-    is full, ``submit`` fails the future with :class:`RouterError` instead of blocking the caller.
+    ``on_state(state, message)`` reports ``"ok"``, ``"reconnecting"`` or ``"error"``; ``on_busy(True/False)`` is
+    called when an operation starts and ends. The queue is bounded: when it is full, ``submit`` fails the future
+    with :class:`RouterError` instead of blocking the caller.
     """
 
     def __init__(self, client: RouterClient, policy: RetryPolicy = RetryPolicy(),
-                 on_state: Callable[[str, str], None] | None = None, max_queue: int = 16) -> None:
+                 on_state: Callable[[str, str], None] | None = None, max_queue: int = 16,
+                 on_busy: Callable[[bool], None] | None = None) -> None:
 
         self.client, self.policy = client, policy
         self.on_state = on_state or (lambda state, message: None)
+        self.on_busy = on_busy or (lambda busy: None)
         self._queue: "queue.Queue[tuple[str, Callable, object] | None]" = queue.Queue(maxsize=max_queue)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="router-worker", daemon=True)
@@ -491,6 +494,7 @@ class RouterWorker:
 
             def retry_note(n: int, exc: RouterError, delay: float, name: str = name) -> None:
                 self.on_state("reconnecting", f"{name}: {exc}; retry {n} in {delay:.1f} s")
+            self.on_busy(True)
             try:
                 result = with_retries(lambda: fn(self.client), self.policy, client=self.client,
                                       sleep=self._stop.wait, on_retry=retry_note, should_stop=self._stop.is_set)
@@ -500,6 +504,8 @@ class RouterWorker:
             else:
                 self.on_state("ok", f"{name} done")
                 fut.set_result(result)
+            finally:
+                self.on_busy(False)
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop after the running operation (its retries are cut short); pending ones fail."""

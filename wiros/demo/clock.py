@@ -3,8 +3,8 @@
 Creates the scene's shared clock (``DIR/clock.bin``, :mod:`wiros.sim.simclock`) and its time origin
 (``DIR/epoch.json``), paused at simulated time 0. Simulated time starts when the demo runner writes ``DIR/go``
 (every process of the graph is up by then) and stops for good at ``DIR/hold``; in between it runs at ``--rate`` unless a consumer falls behind:
-the bearing nodes' and the recorder's status (``rf_msgs/CsiStatus.lag_s`` on each ``--lag-topic``) pause it
-(:class:`wiros.demo.pacing.Pacer`). Publishes ``/clock`` (rosgraph_msgs/Clock, ``epoch + t_sim``) for the nodes
+the bearing nodes' and the recorder's status (``rf_msgs/CsiStatus.lag_s`` on each ``--lag-topic``) pause it,
+and so does a CSI node's status in state ``configuring`` (a router command runs; :class:`wiros.demo.pacing.Pacer`). Publishes ``/clock`` (rosgraph_msgs/Clock, ``epoch + t_sim``) for the nodes
 that run with ``use_sim_time``. Prints ``epoch <unix time>`` when ready; on SIGINT/SIGTERM writes
 ``DIR/pacing.json`` (pauses, paused wall seconds, worst lag) and exits.
 """
@@ -118,7 +118,11 @@ def main(argv: list[str] | None = None) -> int:
 
     def on_status(topic: str):
         def cb(m: CsiStatus) -> None:
-            pacer.report(f"{topic}|{m.rx_id}|{m.chan}|{m.bw}", m.lag_s, time.monotonic())
+            # per node, not per receiver key: a CSI node's key changes with its channel
+            pacer.report(f"{topic}|{m.rx_id}" + ("" if m.state == "configuring" else f"|{m.chan}|{m.bw}"),
+                         m.lag_s, time.monotonic(), hold=m.state == "configuring")
+            if m.state != "configuring":
+                pacer.report(f"{topic}|{m.rx_id}", 0.0, time.monotonic())
         return cb
 
     for topic in args.lag_topic:
@@ -137,8 +141,10 @@ def main(argv: list[str] | None = None) -> int:
                 node.get_logger().info(f"scene clock held at t = {t:.2f} s: the run is over")
             elif not run:
                 lag, who = pacer.worst(time.monotonic())
-                node.get_logger().info(f"scene paused at t = {t:.2f} s: {who.split('|')[0]} lags {lag:.2f} s "
-                                       f"(pause {pacer.stats.pauses})")
+                holders = pacer.holders(time.monotonic())
+                why = f"{holders[0].split('|')[0]} runs a router command" if holders else \
+                    f"{who.split('|')[0]} lags {lag:.2f} s"
+                node.get_logger().info(f"scene paused at t = {t:.2f} s: {why} (pause {pacer.stats.pauses})")
         stamp = clock.stamp_s()
         m = ClockMsg()
         m.clock.sec = int(math.floor(stamp))
@@ -154,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         st = pacer.stats
         (registry / PACING_FILE).write_text(json.dumps({
-            "pauses": st.pauses, "pause_timeouts": st.timeouts, "paused_wall_s": round(st.paused_wall_s, 3),
+            "pauses": st.pauses, "holds": st.holds, "pause_timeouts": st.timeouts, "paused_wall_s": round(st.paused_wall_s, 3),
             "worst_lag_s": round(st.worst_lag_s, 3), "t_sim_end_s": round(clock.now_s(), 3)}))
         node.destroy_node()
         rclpy.try_shutdown()

@@ -200,6 +200,7 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
         procs.append({"name": "iot_mapper", "node": {"module": NODE_MODULES["iot"], "name": "iot_mapper",
                                                       "parameters": params}, "ready": {"delay_s": 0.5}})
     lag_topics = [f"/{r.radio}/bearing_status" for r in plan.routers] if nodes["bearing"] else []
+    lag_topics += [f"/{r.radio}/status" for r in plan.routers]        # CSI nodes: hold while a router command runs
     procs.append({"name": "clock", "module": "wiros.demo.clock",
                   "args": ["--registry", str(registry),
                            *[a for t in [*lag_topics, RECORDER_STATUS_TOPIC] for a in ("--lag-topic", t)]],
@@ -216,7 +217,7 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
                   "router_address": r.address, "channel": 36 if not r.is_robot else r.channel, "bw": cfg.bw_mhz,
                   "nss_mask": cfg.nss_mask, "retry_attempts": 20, "retry_base_delay_s": 0.5, "retry_max_delay_s": 2.0,
                   "ssh_connect_timeout_s": 5.0, "reconfigure_after_s": 15.0, "use_sim_time": True,
-                  "publish_depth": CSI_QUEUE_DEPTH}
+                  "publish_depth": CSI_QUEUE_DEPTH, "status_period_s": 0.25}
         if r.is_robot:
             params.update(cfg.robot_csi_params)
         else:

@@ -279,6 +279,7 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
     summary["processes_exit_codes"] = {c.spec.name: c.exit_code for c in (children or [])}
     a["summary"] = summary
     a["acceptance"] = acceptance_checks(a)
+    a["fail_reasons"] = failure_reasons(a)
     return a
 
 
@@ -351,6 +352,44 @@ def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
             s["frames_recorded"] >= s["frames_published"]
             and s.get("bearings_recorded", 0) >= s.get("bearings_published", 0))
     return rows
+
+
+def failure_reasons(a: dict) -> dict[str, str]:
+    """One line per failed (or never measured) criterion of this scene saying why, from what the run recorded."""
+    s, out = a["summary"], {}
+    pk = a.get("packets", [])
+    for name, _, _, verdict in a["acceptance"]:
+        if verdict != "FAIL" and not verdict.startswith("n/a: never"):
+            continue
+        if name.startswith("odometry / SLAM ATE"):
+            out[name] = (f"SLAM ATE {_fmt(s.get('slam_path_ate_pre_kidnap_m', s.get('slam_ate_pre_kidnap_m')))} m "
+                         f"against odometry {_fmt(s.get('odometry_ate_pre_kidnap_m'))} m; APs mapped "
+                         f"{s.get('aps_mapped', '?')}; {s.get('bearings_published', 0)} bearings published")
+        elif name.startswith("AP position error"):
+            worst = max(a.get("ap_err", {}).items(), key=lambda kv: kv[1], default=None)
+            out[name] = f"APs mapped {s.get('aps_mapped', '?')}" + (
+                f"; worst {worst[0]} at {worst[1]:.2f} m" if worst else "")
+        elif name.startswith("re-localized"):
+            out[name] = (f"the localizer never held an error < {RELOC_OK_M:g} m for {RELOC_HOLD_S:g} s after the "
+                         f"kidnap (median error after it {_fmt(s.get('reloc_error_m'))} m; SLAM re-anchors "
+                         f"{s.get('slam_reanchors', 0)})")
+        elif name.startswith("IoT device"):
+            out[name] = (f"devices mapped {s.get('devices_mapped', '0')}; errors {s.get('device_errors_m', {})}; "
+                         f"channel switches of the robot: {s.get('channel_switches', 0)}")
+        elif name.startswith("CSI drops"):
+            by = {}
+            for p in pk:
+                for k, v in p["csi_drops"].items():
+                    if k != "mac_filter":
+                        by[f"{p['receiver']}:{k}"] = v
+            out[name] = "drops " + ", ".join(f"{k} {v}" for k, v in sorted(by.items()))
+        elif name.startswith("published CSI frames"):
+            short = [f"{p['receiver']} {p['frames_recorded']}/{p['frames_published']}" for p in pk
+                     if p["frames_recorded"] < p["frames_published"]]
+            out[name] = "the recorder missed frames of " + (", ".join(short) or "no receiver (bearings short)")
+        else:
+            out[name] = "see the report"
+    return out
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -539,6 +578,8 @@ def print_summary(a: dict) -> None:
               "'other scene': set on another scene, for reference):")
         for name, threshold, value, verdict in checks:
             print(f"  {name:<{w}}  {value:>8}  ({threshold})  {verdict}")
+        for name, why in a.get("fail_reasons", {}).items():
+            print(f"FAILED {name}: {why}")
 
 
 def write_report(a: dict, out_dir: Path) -> Path:
@@ -569,6 +610,9 @@ def write_report(a: dict, out_dir: Path) -> Path:
                      '<th>criterion</th><th>accepted</th><th>this run</th><th>verdict</th></tr>' + "".join(
                          f"<tr><td>{e(n)}</td><td>{e(t)}</td><td>{e(v)}</td><td>{e(d)}</td></tr>"
                          for n, t, v, d in a["acceptance"]) + "</table>")
+        if a.get("fail_reasons"):
+            parts.append("<ul>" + "".join(f"<li class='missing'>{e(n)}: {e(w)}</li>"
+                                          for n, w in a["fail_reasons"].items()) + "</ul>")
     parts.append('<h2 id="path">Robot path over the floor plan</h2>')
     if "path" in a["missing"]:
         parts.append(missing(a["missing"]["path"]))

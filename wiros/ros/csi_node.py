@@ -244,6 +244,8 @@ class CsiNode(Node):
         self._capture_lock = threading.Lock()
         self._router_state, self._router_message = ("starting", "") if c.configure_router else ("ok", "receive only")
         self._stop = threading.Event()
+        self._router_busy = False
+        self._status_lock = threading.Lock()
         self._last_apply_t = time.monotonic()
         self._apply_pending: Future | None = None
 
@@ -280,7 +282,8 @@ class CsiNode(Node):
                                   connect_timeout_s=c.ssh_connect_timeout_s,
                                   command_timeout_s=c.ssh_command_timeout_s)
             self.worker = RouterWorker(client, RetryPolicy(c.retry_attempts, c.retry_base_delay_s,
-                                                           c.retry_max_delay_s), on_state=self._on_router_state)
+                                                           c.retry_max_delay_s), on_state=self._on_router_state,
+                                       on_busy=self._on_router_busy)
             self.get_logger().info(f"router {client!r}; host key check "
                                    f"{'trusts new keys' if c.trust_new_host_key else 'strict'}")
             self._submit_apply(self._capture, reason="startup", measure=False)
@@ -333,6 +336,12 @@ class CsiNode(Node):
             log.warning(f"router: {message}")
         else:
             log.info(f"router: {message}")
+
+    def _on_router_busy(self, busy: bool) -> None:
+        # a status at once when a router operation starts and ends (state "configuring" in between): a simulated
+        # scene (the demo's clock) pauses for it, so scans and switches take no scene time whatever the load
+        self._router_busy = busy
+        self._send_status()
 
     def _configure_router(self, client: RouterClient, cap: _Capture) -> None:
         c = self.cfg
@@ -503,11 +512,18 @@ class CsiNode(Node):
 
     # --- status ------------------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
+        s = self._send_status()
+        self._watchdog(s.last_frame_t)
+
+    def _send_status(self):
+        with self._status_lock:        # the timer and the router worker (busy changes) both publish
+            return self._send_status_locked()
+
+    def _send_status_locked(self):
         rec = self.meter.expire(self._now_s())
         if rec is not None:
             self._publish_switch(rec)
         s = self.receiver.stats(self._now_s())
-        self._watchdog(s.last_frame_t)
         m = CsiStatus()
         m.header.stamp = _stamp(self._now_s())
         m.header.frame_id = self.cfg.rx_id
@@ -525,6 +541,8 @@ class CsiNode(Node):
         m.chan = centre_channel(cap.channel, cap.bw)
         if self._router_state in ("reconnecting", "error"):
             m.state = self._router_state
+        elif self._router_busy:
+            m.state = "configuring"
         elif s.frame_rate_hz > 0:
             m.state = "streaming"
         elif s.frames_emitted > 0:        # frames came before and stopped (e.g. the router rebooted)
@@ -534,6 +552,7 @@ class CsiNode(Node):
         m.message = self._router_message
         m.calibration_loaded, m.calibration_state = False, "none"
         self.pub_status.publish(m)
+        return s
 
     def _now_s(self) -> float:
         """The node clock, s (simulated time under use_sim_time)."""

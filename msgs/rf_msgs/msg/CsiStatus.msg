@@ -15,7 +15,7 @@ uint8 chan                  # centre channel number
 int32 control_channel       # control (primary 20 MHz) channel number
 uint8 bw                    # bandwidth, MHz
 
-string state                # "starting" | "streaming" | "reconnecting" | "stopped" | "error"
+string state                # "starting" | "streaming" | "configuring" (a router command runs) | "reconnecting" | "stopped" | "error"
 string message              # human readable detail of the state
 
 bool calibration_loaded     # a phase calibration for (rx_id, chan, bw) is loaded
