@@ -169,3 +169,11 @@ def test_a_router_command_holds_the_clock_at_once_until_it_ends():
     p.report("/robot/status|127.0.0.2", 0.0, wall_s=2.0, hold=True)     # a command that never reports its end
     assert not p.should_run(2.0)
     assert p.should_run(5.5)                                            # its hold went stale: the scene goes on
+
+
+def test_the_clock_stops_exactly_at_its_end(tmp_path):
+    w = SimClockWriter(tmp_path / CLOCK_FILE, epoch_unix_s=50.0, rate=20.0, end_s=1.0)
+    r = SimClock(tmp_path / CLOCK_FILE)
+    time.sleep(0.2)                                            # 4 s of scene time at rate 20, capped at 1 s
+    assert r.now_s() == 1.0 and r.stamp_s() == 51.0 and r.end_s == 1.0
+    assert w.set_rate(1.0) == 1.0 and r.now_s() == 1.0

@@ -92,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lag-high-s", type=float, default=0.5)
     p.add_argument("--lag-low-s", type=float, default=0.15)
     p.add_argument("--publish-hz", type=float, default=50.0)
+    p.add_argument("--end-s", type=float, default=math.inf, help="simulated time at which the clock stops for good")
     args, ros_args = p.parse_known_args(argv)
 
     import rclpy
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     for stale in (GO_FILE, HOLD_FILE, PACING_FILE, CLOCK_FILE):
         (registry / stale).unlink(missing_ok=True)
     epoch = write_epoch(registry, time.time())
-    clock = SimClockWriter(registry / CLOCK_FILE, epoch, rate=0.0)
+    clock = SimClockWriter(registry / CLOCK_FILE, epoch, rate=0.0, end_s=args.end_s)
     pacer = Pacer(high_s=args.lag_high_s, low_s=args.lag_low_s)
     state = {"started": False, "running": False}
 

@@ -31,6 +31,8 @@ NODE_MODULES = {"csi": "wiros.ros.csi_node", "bearing": "wiros.ros.bearing_node"
                 "localizer": "kidnapped.node", "iot": "iot_mapping.node"}
 
 
+# Simulated time runs this far past the scene's duration (the frame timeout of the last frames), then stops exactly.
+END_MARGIN_S = 0.5
 # The recorder's lag report (rf_msgs/CsiStatus), one of the clock's pacing inputs.
 RECORDER_STATUS_TOPIC = "/demo/recorder_status"
 # Queue depths on the CSI path: about a second of the robot receiver's frames (6 APs + devices at 10 fps), more
@@ -202,7 +204,7 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
     lag_topics = [f"/{r.radio}/bearing_status" for r in plan.routers] if nodes["bearing"] else []
     lag_topics += [f"/{r.radio}/status" for r in plan.routers]        # CSI nodes: hold while a router command runs
     procs.append({"name": "clock", "module": "wiros.demo.clock",
-                  "args": ["--registry", str(registry),
+                  "args": ["--registry", str(registry), "--end-s", str(duration_s + END_MARGIN_S),
                            *[a for t in [*lag_topics, RECORDER_STATUS_TOPIC] for a in ("--lag-topic", t)]],
                   "ready": {"log_line": "^epoch ", "timeout_s": 30}})
     for r in plan.routers:
@@ -235,5 +237,5 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
     return plan
 
 
-__all__ = ["CSI_QUEUE_DEPTH", "GraphPlan", "NODE_MODULES", "RECORDER_STATUS_TOPIC", "RouterPlan", "build_graph",
+__all__ = ["CSI_QUEUE_DEPTH", "END_MARGIN_S", "GraphPlan", "NODE_MODULES", "RECORDER_STATUS_TOPIC", "RouterPlan", "build_graph",
            "module_available", "ssh_mode"]

@@ -355,11 +355,11 @@ def acceptance_checks(a: dict) -> list[tuple[str, str, str, str]]:
 
 
 def failure_reasons(a: dict) -> dict[str, str]:
-    """One line per failed (or never measured) criterion of this scene saying why, from what the run recorded."""
+    """One line per failed criterion of this scene saying why, from what the run recorded."""
     s, out = a["summary"], {}
     pk = a.get("packets", [])
     for name, _, _, verdict in a["acceptance"]:
-        if verdict != "FAIL" and not verdict.startswith("n/a: never"):
+        if verdict != "FAIL":
             continue
         if name.startswith("odometry / SLAM ATE"):
             out[name] = (f"SLAM ATE {_fmt(s.get('slam_path_ate_pre_kidnap_m', s.get('slam_ate_pre_kidnap_m')))} m "

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wiros.demo.clock import hold_clock, open_clock, read_epoch, read_pacing, start_clock
-from wiros.demo.graph import RECORDER_STATUS_TOPIC, build_graph
+from wiros.demo.graph import END_MARGIN_S, RECORDER_STATUS_TOPIC, build_graph
 from wiros.demo.recorder import Recorder
 from wiros.demo.scenario import DemoConfig, derive_scene
 
@@ -185,7 +185,7 @@ def _run_with_progress(sup, rec: Recorder, registry: Path, duration_s: float, pr
                 bar.n = round(min(max(t_sim, 0.0), duration_s), 1)
                 bar.set_postfix_str(f"csi {n_csi}, bearings {n_b}", refresh=False)
                 bar.refresh()
-            if t_sim >= duration_s + 0.5:
+            if t_sim >= min(clock.end_s, duration_s + END_MARGIN_S) - 1e-9:
                 return None
             if time.monotonic() - stalled_since > 60.0:
                 return f"the scene clock stopped at {t_sim:.1f} s of {duration_s} s for a minute (a consumer hung?)"

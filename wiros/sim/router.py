@@ -24,6 +24,7 @@ import base64
 import binascii
 import ipaddress
 import json
+import math
 import os
 import signal
 import socket
@@ -328,6 +329,9 @@ def load_source(spec: str, scene: str | None, seed: int) -> CsiSource:
     return getattr(importlib.import_module(module_name), attr)(scene=scene, seed=seed)
 
 
+SCAN_AVERAGING_S = 0.5   # scene seconds a scan result stands for (RSSI evaluated at the start of the interval)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Shared beacon registry
 
@@ -520,7 +524,10 @@ class VirtualRouter:
             if not st.scanned:
                 return []
             band = st.band_ghz
-        return list(self.source.scan(self.router_id, band, self.sim_time()))
+        # a scan reports what the beacons of the last averaging interval gave: a scene-time grid, so that a scan
+        # requested a few ms later (scheduling) reports the same RSSI and the same channel decision follows
+        t_s = math.floor(self.sim_time() / SCAN_AVERAGING_S) * SCAN_AVERAGING_S
+        return list(self.source.scan(self.router_id, band, t_s))
 
     # -- nexutil -----------------------------------------------------------------------------------------------
     def set_csi_params(self, iface: str, params: CsiParams) -> None:

@@ -2,10 +2,10 @@
 
 The scene clock maps wall time to simulated time piecewise linearly::
 
-    t_sim = sim_anchor_s + (time.time() - wall_anchor_unix_s) * rate
+    t_sim = min(end_s, sim_anchor_s + (time.time() - wall_anchor_unix_s) * rate)
 
 The writer (the demo's clock process) changes ``rate`` (0 pauses the scene, < 1 slows it) by re-anchoring at the
-current simulated time, so simulated time never jumps or runs backwards. Readers (virtual routers, simulated
+current simulated time, so simulated time never jumps or runs backwards; it stops exactly at ``end_s``. Readers (virtual routers, simulated
 odometry, the demo runner) map the file and compute ``t_sim`` without a system call beyond ``time.time()``. A
 sequence counter makes reads consistent while the writer updates (a seqlock: odd while writing).
 
@@ -15,6 +15,7 @@ with ``use_sim_time``.
 
 from __future__ import annotations
 
+import math
 import mmap
 import os
 import struct
@@ -25,7 +26,7 @@ from wiros.errors import ParameterError
 
 CLOCK_FILE = "clock.bin"
 _MAGIC = 0x57495253434C4B31            # "WIRSCLK1"
-_FMT = "<QQdddd"                       # magic, seq, epoch_unix_s, wall_anchor_unix_s, sim_anchor_s, rate
+_FMT = "<QQddddd"                      # magic, seq, epoch_unix_s, wall_anchor_unix_s, sim_anchor_s, rate, end_s
 _SIZE = struct.calcsize(_FMT)
 
 
@@ -57,11 +58,11 @@ class SimClock:
         path = Path(directory) / CLOCK_FILE
         return cls(path) if path.exists() else None
 
-    def _read(self) -> tuple[float, float, float, float]:
+    def _read(self) -> tuple[float, float, float, float, float]:
         for _ in range(1000):
-            _, seq0, epoch, wall0, sim0, rate = struct.unpack_from(_FMT, self._map, 0)
+            _, seq0, epoch, wall0, sim0, rate, end = struct.unpack_from(_FMT, self._map, 0)
             if seq0 % 2 == 0 and struct.unpack_from("<Q", self._map, 8)[0] == seq0:
-                return epoch, wall0, sim0, rate
+                return epoch, wall0, sim0, rate, end
         raise SimClockError(f"{self.path}: the writer never finished an update")
 
     @property
@@ -74,16 +75,21 @@ class SimClock:
         """Simulated seconds per wall second right now (0: paused)."""
         return self._read()[3]
 
+    @property
+    def end_s(self) -> float:
+        """Simulated time at which the clock stops for good (inf: never)."""
+        return self._read()[4]
+
     def now_s(self, wall_unix_s: float | None = None) -> float:
         """Simulated time now (or at wall time ``wall_unix_s``), s."""
-        _, wall0, sim0, rate = self._read()
+        _, wall0, sim0, rate, end = self._read()
         wall = time.time() if wall_unix_s is None else wall_unix_s
-        return sim0 + max(0.0, wall - wall0) * rate
+        return min(end, sim0 + max(0.0, wall - wall0) * rate)
 
     def stamp_s(self) -> float:
         """The ROS stamp of now: ``epoch + t_sim``, s."""
-        epoch, wall0, sim0, rate = self._read()
-        return epoch + sim0 + max(0.0, time.time() - wall0) * rate
+        epoch, wall0, sim0, rate, end = self._read()
+        return epoch + min(end, sim0 + max(0.0, time.time() - wall0) * rate)
 
     def close(self) -> None:
         self._map.close()
@@ -93,11 +99,12 @@ class SimClockWriter(SimClock):
     """The one writer of a scene clock: creates the file (paused at ``t_sim = 0``) and sets the rate."""
 
     def __init__(self, path: str | os.PathLike, epoch_unix_s: float, *, start_s: float = 0.0,
-                 rate: float = 0.0) -> None:
+                 rate: float = 0.0, end_s: float = math.inf) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(struct.pack(_FMT, _MAGIC, 0, float(epoch_unix_s), time.time(), float(start_s), float(rate)))
+        tmp.write_bytes(struct.pack(_FMT, _MAGIC, 0, float(epoch_unix_s), time.time(), float(start_s), float(rate),
+                                    float(end_s)))
         os.replace(tmp, path)
         super().__init__(path, _writable=True)
         self.paused_wall_s = 0.0             # wall seconds spent at rate 0 so far
@@ -107,9 +114,9 @@ class SimClockWriter(SimClock):
         """Re-anchor at the current simulated time and run at ``rate`` from now; returns that simulated time."""
         if not 0.0 <= rate <= 100.0:
             raise ParameterError(f"clock rate {rate} not in [0, 100]")
-        epoch, wall0, sim0, old = self._read()
+        epoch, wall0, sim0, old, end = self._read()
         wall = time.time()
-        t_sim = sim0 + max(0.0, wall - wall0) * old
+        t_sim = min(end, sim0 + max(0.0, wall - wall0) * old)
         if old == 0 and rate > 0 and self._paused_since is not None:
             self.paused_wall_s += time.monotonic() - self._paused_since
             self._paused_since = None
@@ -117,7 +124,7 @@ class SimClockWriter(SimClock):
             self._paused_since = time.monotonic()
         seq = struct.unpack_from("<Q", self._map, 8)[0]
         struct.pack_into("<Q", self._map, 8, seq + 1)                 # odd: readers retry
-        struct.pack_into("<dddd", self._map, 16, epoch, wall, t_sim, float(rate))
+        struct.pack_into("<ddddd", self._map, 16, epoch, wall, t_sim, float(rate), end)
         struct.pack_into("<Q", self._map, 8, seq + 2)
         return t_sim
 
