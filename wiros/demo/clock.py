@@ -21,6 +21,7 @@ from pathlib import Path
 
 from wiros.sim.simclock import CLOCK_FILE, SimClock, SimClockWriter
 
+EPOCH_GRID_S = 60.0
 GO_FILE = "go"
 HOLD_FILE = "hold"                   # the runner's end of the run: simulated time stops for good
 PACING_FILE = "pacing.json"
@@ -107,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     registry = args.registry
     for stale in (GO_FILE, HOLD_FILE, PACING_FILE, CLOCK_FILE):
         (registry / stale).unlink(missing_ok=True)
-    epoch = write_epoch(registry, time.time())
+    # a whole minute: node timers on the simulated clock run at whole multiples of their period in ROS time, so
+    # with a round epoch their phase in scene time is the same every run
+    epoch = write_epoch(registry, math.floor(time.time() / EPOCH_GRID_S) * EPOCH_GRID_S)
     clock = SimClockWriter(registry / CLOCK_FILE, epoch, rate=0.0, end_s=args.end_s)
     pacer = Pacer(high_s=args.lag_high_s, low_s=args.lag_low_s)
     state = {"started": False, "running": False}

@@ -288,7 +288,12 @@ class CsiNode(Node):
                                    f"{'trusts new keys' if c.trust_new_host_key else 'strict'}")
             self._submit_apply(self._capture, reason="startup", measure=False)
             if c.scan_period_s > 0:
-                self.create_timer(c.scan_period_s, self._submit_scan)
+                # scans at whole multiples of scan_period_s on the node clock (not a timer's arbitrary phase):
+                # on a simulated clock the same scene times every run; a jump of the clock (the first /clock
+                # message) reschedules without scanning
+                self._next_scan_t = math.nan
+                self.create_timer(min(0.05, c.scan_period_s / 10), self._scan_tick,
+                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
                 if c.auto_switch:
                     self._submit_scan()
 
@@ -389,6 +394,14 @@ class CsiNode(Node):
             self.get_logger().warning(f"no CSI for {min(silent_for, 1e6):.0f} s: re-applying the router configuration")
             self._submit_apply(cap, reason="watchdog", measure=False)
 
+    def _scan_tick(self) -> None:
+        period, now = self.cfg.scan_period_s, self._now_s()
+        if not math.isfinite(self._next_scan_t) or now >= self._next_scan_t + period:
+            self._next_scan_t = (math.floor(now / period) + 1) * period      # first tick or a clock jump
+        elif now >= self._next_scan_t:
+            self._next_scan_t += period
+            self._submit_scan()
+
     def _submit_scan(self) -> None:
         if self.worker is not None and not self._stop.is_set():
             self.worker.submit("scan", self._scan_now)
@@ -400,7 +413,7 @@ class CsiNode(Node):
         result = client.scan(settle_s=self.cfg.scan_settle_s, reapply=False)
         self._configure_router(client, cap)   # a scan leaves monitor mode: resume capture at once
         t = self._now_s()
-        self.get_logger().info(f"scan: {len(result.aps_5g)} APs at 5 GHz, {len(result.aps_2g)} at 2.4 GHz; "
+        self.get_logger().info(f"scan at {t0:.3f}: {len(result.aps_5g)} APs at 5 GHz, {len(result.aps_2g)} at 2.4 GHz; "
                                f"capture interrupted {t - t0:.2f} s ({time.monotonic() - wall0:.2f} s wall)")
         msg = AccessPoints()
         msg.header.stamp = _stamp(t)
