@@ -21,6 +21,7 @@ sysdeps:
 venv: $(VENV)/bin/python
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
+	@touch $(VENV)/COLCON_IGNORE   # a colcon build in the repo must not crawl the venv's ROS packages
 
 deps: $(STAMPS)/deps
 $(STAMPS)/deps: requirements.txt pyproject.toml | $(VENV)/bin/python
