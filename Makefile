@@ -7,7 +7,7 @@ STAMPS   := $(VENV)/.wiros-stamps
 MSG_PKG  := msgs/rf_msgs
 MSG_SRCS := $(shell find $(MSG_PKG) -type f -not -name '*~' 2>/dev/null)
 
-.PHONY: setup sysdeps venv deps msgs ament sshd test lint demo clean-stamps
+.PHONY: setup sysdeps venv deps msgs ament sshd test test-under-load lint demo clean-stamps
 .DEFAULT_GOAL := setup
 # the steps build on each other (sysdeps before the venv, deps before msgs); keep them in order under -j
 .NOTPARALLEL:
@@ -51,6 +51,10 @@ sshd:
 
 test: setup lint
 	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
+
+# the suite three times in a row while a CPU hog holds one core (issue #19); logs in out/test-under-load/
+test-under-load: setup lint
+	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/test_under_load.sh 3 $(PYTEST_ARGS)
 
 # ruff, configured in pyproject.toml ([tool.ruff]); a finding fails `make test`
 lint: deps

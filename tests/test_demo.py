@@ -81,16 +81,27 @@ def _pids_with(marker: str) -> list[int]:
     return out
 
 
-@pytest.mark.slow
-@pytest.mark.ros
-@pytest.mark.timeout(400)
-def test_quick_demo_end_to_end(tmp_path):
+def _quick_demo(out: Path) -> subprocess.CompletedProcess:
     pytest.importorskip("rclpy")
     pytest.importorskip("rf_msgs.msg", reason="rf_msgs is not built (make setup)")
-    out = tmp_path / "out"
     r = subprocess.run([WIROS, "demo", "--quick", "--out", str(out), "--no-progress"], capture_output=True,
                        text=True, timeout=360)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+@pytest.fixture(scope="module")
+def quick_demo(tmp_path_factory):
+    """One quick demo run (seed of the demo config), shared by the tests below: (out dir, completed process)."""
+    out = tmp_path_factory.mktemp("quick_demo") / "out"
+    return out, _quick_demo(out)
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+@pytest.mark.timeout(400)
+def test_quick_demo_end_to_end(quick_demo):
+    out, r = quick_demo
     d = out / "slam"
     html = (d / "report.html").read_text()
     from wiros.demo.report import SECTIONS
@@ -106,8 +117,11 @@ def test_quick_demo_end_to_end(tmp_path):
     assert "floorplan.png" in html and "bearing_cdf.png" in html and "_profile_image.png" in html
     s = json.loads((d / "summary.json").read_text())
     assert s["failure"] is None
-    assert s["frames_published"] > 30 and s["frames_recorded"] > 0.8 * s["frames_published"], s
-    assert s["bearings_published"] > 10, s
+    # the recorder loses nothing (#19): every published frame and bearing is in the report
+    assert s["frames_published"] > 30 and s["frames_recorded"] == s["frames_published"], s
+    assert s["bearings_published"] > 10 and s["bearings_recorded"] == s["bearings_published"], s
+    assert {c["criterion"]: c for c in s["acceptance"]}["published CSI frames and bearings the report used"][
+        "verdict"] == "pass"
     assert all(code in (0, -2) for code in s["processes_exit_codes"].values()), s["processes_exit_codes"]
     live = [v for k, v in s.items() if k.startswith("bearing_median_err_deg") and "live" in k]
     assert live and all(math.isfinite(v) and 0 <= v < 30 for v in live), live
@@ -172,3 +186,38 @@ def test_acceptance_checks_follow_the_issue_thresholds():
     online = verdicts(scene="slam", odometry_ate_pre_kidnap_m=0.3, slam_ate_pre_kidnap_m=0.04,
                       slam_gain_pre_kidnap_x=7.5, csi_drops=0)
     assert online["odometry / SLAM ATE before the kidnap, online poses (x)"] == "pass"
+
+
+# Same seed, same outcome (#19): what two quick runs must agree on, whatever the machine's load. The scene clock
+# makes the frames, the scans and channel decisions and every bearing value identical; the CSI nodes stamp frames
+# on arrival (a /clock message every 20 ms, and emitters catch up to 0.2 s), so stamps, and through them the apps'
+# outputs, may differ by those tens of milliseconds.
+SAME_SEED_TOLERANCE = {
+    "live bearing median error": 0.25,                 # deg
+    "odometry ATE before the kidnap": 0.01,            # m (odometry is sampled on a grid of scene time)
+    "localizer median error before the kidnap": 0.5,   # m
+    "AP median error": 0.25,                           # m, when both runs map APs
+}                                                      # and frames / bearings per receiver: equal within 1% + 2
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+@pytest.mark.timeout(400)
+def test_quick_demo_same_seed_same_outcome(quick_demo, tmp_path):
+    out1, _ = quick_demo
+    out2 = tmp_path / "out"
+    _quick_demo(out2)
+    a, b = (json.loads((o / "slam" / "summary.json").read_text()) for o in (out1, out2))
+    assert a["frames_published_by_receiver"].keys() == b["frames_published_by_receiver"].keys()
+    for key in ("frames_published_by_receiver", "bearings_by_receiver"):
+        for rx, n in a[key].items():
+            assert abs(n - b[key][rx]) <= 2 + 0.01 * n, (key, rx, a[key], b[key])
+    live = [k for k in a if k.startswith("bearing_median_err_deg") and "live" in k]
+    assert live and all(abs(a[k] - b[k]) <= SAME_SEED_TOLERANCE["live bearing median error"] for k in live)
+    tol = SAME_SEED_TOLERANCE
+    for key, name in (("odometry_ate_pre_kidnap_m", "odometry ATE before the kidnap"),
+                      ("localizer_error_pre_kidnap_m", "localizer median error before the kidnap"),
+                      ("ap_error_median_m", "AP median error")):
+        if key in a or key != "ap_error_median_m":
+            assert key in a and key in b and abs(a[key] - b[key]) <= tol[name], (key, a.get(key), b.get(key))
+    assert a["channel_switches"] == b["channel_switches"]

@@ -177,3 +177,32 @@ def test_the_clock_stops_exactly_at_its_end(tmp_path):
     time.sleep(0.2)                                            # 4 s of scene time at rate 20, capped at 1 s
     assert r.now_s() == 1.0 and r.stamp_s() == 51.0 and r.end_s == 1.0
     assert w.set_rate(1.0) == 1.0 and r.now_s() == 1.0
+
+
+def test_an_emitter_behind_the_scene_clock_says_so_until_it_caught_up(tmp_path):
+    from wiros.sim.router import BeaconRegistry, Emitter, SimulatorSource, VirtualRouter
+    scene = tmp_path / "scene.yaml"
+    scene.write_text(scene_yaml())
+    registry = BeaconRegistry(tmp_path / "registry")
+    writer = SimClockWriter(registry.dir / CLOCK_FILE, epoch_unix_s=0.0)
+    router = VirtualRouter("r1", SimulatorSource(scene, seed=1))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    emitter = Emitter(router, "127.0.0.79", sink.getsockname(), epoch_unix_s=0.0, registry=registry,
+                      sim_clock=SimClock(registry.dir / CLOCK_FILE))
+    flag = registry.dir / "lag.r1"
+    try:
+        emitter.lag_s = 0.5                                    # a tick that found it 0.5 s behind
+        emitter._report_lag()
+        assert flag.exists()
+        emitter.lag_s = 0.1                                    # between the thresholds: still behind
+        emitter._report_lag()
+        assert flag.exists()
+        emitter.lag_s = 0.02
+        emitter._report_lag()
+        assert not flag.exists()
+        assert registry.beacons() == []                        # the flag is not mistaken for a beacon entry
+    finally:
+        emitter.close()
+        sink.close()
+        writer.close()

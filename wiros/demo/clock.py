@@ -4,7 +4,8 @@ Creates the scene's shared clock (``DIR/clock.bin``, :mod:`wiros.sim.simclock`) 
 (``DIR/epoch.json``), paused at simulated time 0. Simulated time starts when the demo runner writes ``DIR/go``
 (every process of the graph is up by then) and stops for good at ``DIR/hold``; in between it runs at ``--rate`` unless a consumer falls behind:
 the bearing nodes' and the recorder's status (``rf_msgs/CsiStatus.lag_s`` on each ``--lag-topic``) pause it,
-and so does a CSI node's status in state ``configuring`` (a router command runs; :class:`wiros.demo.pacing.Pacer`). Publishes ``/clock`` (rosgraph_msgs/Clock, ``epoch + t_sim``) for the nodes
+and so do a CSI node's status in state ``configuring`` (a router command runs) and a virtual router whose emitter
+fell behind (``DIR/lag.<router_id>``; :class:`wiros.demo.pacing.Pacer`). Publishes ``/clock`` (rosgraph_msgs/Clock, ``epoch + t_sim``) for the nodes
 that run with ``use_sim_time``. Prints ``epoch <unix time>`` when ready; on SIGINT/SIGTERM writes
 ``DIR/pacing.json`` (pauses, paused wall seconds, worst lag) and exits.
 """
@@ -132,7 +133,21 @@ def main(argv: list[str] | None = None) -> int:
     for topic in args.lag_topic:
         node.create_subscription(CsiStatus, topic, on_status(topic), 50)
 
+    emitters: set[str] = set()
+
+    def emitter_lags() -> None:
+        # virtual routers behind the scene clock leave registry/lag.<router_id> until they caught up
+        now, seen = time.monotonic(), set()
+        for path in registry.glob("lag.*"):
+            seen.add(path.name)
+            pacer.report(f"emitter {path.name[4:]}", 0.0, now, hold=True)
+        for name in emitters - seen:
+            pacer.report(f"emitter {name[4:]}", 0.0, now)
+        emitters.clear()
+        emitters.update(seen)
+
     def tick() -> None:
+        emitter_lags()
         if not state["started"]:
             if not (registry / GO_FILE).exists():
                 return
@@ -146,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
             elif not run:
                 lag, who = pacer.worst(time.monotonic())
                 holders = pacer.holders(time.monotonic())
-                why = f"{holders[0].split('|')[0]} runs a router command" if holders else \
+                why = (f"{holders[0]} is behind the scene clock" if holders[0].startswith("emitter ") else
+                       f"{holders[0].split('|')[0]} runs a router command") if holders else \
                     f"{who.split('|')[0]} lags {lag:.2f} s"
                 node.get_logger().info(f"scene paused at t = {t:.2f} s: {why} (pause {pacer.stats.pauses})")
         stamp = clock.stamp_s()

@@ -259,6 +259,8 @@ def analyse(cfg, plan, rec_obj, epoch: float | None, duration_s: float, out_dir:
                         "bearings_out": bst.get("frames_published", 0), "bearing_drops": bst.get("drops", {}),
                         "bearings_recorded": len(rec.bearings.get(f"{ns}/bearing_estimate", []))})
     a["packets"] = packets
+    summary["frames_published_by_receiver"] = {p["receiver"]: p["frames_published"] for p in packets}
+    summary["bearings_by_receiver"] = {p["receiver"]: p["bearings_recorded"] for p in packets}
     summary["frames_published"] = sum(p["frames_published"] for p in packets)
     summary["frames_recorded"] = sum(p["frames_recorded"] for p in packets)
     summary["csi_drops"] = sum(sum(p["csi_drops"].get(k, 0) for k in p["csi_drops"] if k != "mac_filter")

@@ -768,6 +768,8 @@ class ControlServer:
 # UDP emitter
 
 EMIT_WINDOW_S = 0.25     # simulation seconds per simulator call: bounds the datagrams held in memory at once
+LAG_REPORT_HIGH_S = 0.2  # scene seconds behind at which an emitter on a scene clock asks it to wait ...
+LAG_REPORT_LOW_S = 0.05  # ... until it is this close again
 MAX_LAG_S = 2.0          # wall seconds the emitter may fall behind the scene clock before it drops the backlog
 
 
@@ -803,6 +805,7 @@ class Emitter:
         self.skipped_s = 0.0
         self.skips = 0
         self.lag_s = 0.0                     # simulation seconds behind the scene clock at the last tick
+        self._behind = False
         self._stop = threading.Event()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -828,6 +831,7 @@ class Emitter:
                 beacons = self.registry.beacons(exclude=self.router.router_id)
                 next_poll = time.monotonic() + 0.1
             self.lag_s = now - t0
+            self._report_lag()
             if self.lag_s > self.max_lag_s * self.time_scale:
                 self.skipped_s += self.lag_s
                 self.skips += 1
@@ -839,6 +843,22 @@ class Emitter:
                 t1 = min(now, t0 + self.window_s)
                 self._emit(t0, t1, beacons)
                 t0 = t1
+
+    def _report_lag(self) -> None:
+        """On a scene clock, tell it (``<registry>/lag.<router_id>``) while this emitter is behind: the clock pauses
+        until it caught up, so frames leave at their scene time (CSI nodes stamp them when they arrive)."""
+        if self.sim_clock is None or self.registry is None:
+            return
+        behind = self.lag_s > LAG_REPORT_HIGH_S or (self._behind and self.lag_s > LAG_REPORT_LOW_S)
+        if behind != self._behind:
+            self._behind = behind
+            path = self.registry.dir / f"lag.{self.router.router_id}"
+            if behind:
+                tmp = path.with_name(f".{path.name}.tmp")
+                tmp.write_text(f"{self.lag_s:.3f}")
+                os.replace(tmp, path)
+            else:
+                path.unlink(missing_ok=True)
 
     def _emit(self, t0: float, t1: float, beacons: Sequence[Beacon]) -> None:
         try:
