@@ -49,6 +49,7 @@
     rx_id: ""                               # receiver id put in every message ('' = router address)
     # --- Health.
     status_period_s: 1.0                    # period of the status topic, s
+    scene_clock_file: ""                    # a simulator's shared scene clock (wiros.sim.simclock file, the demo's): frame stamps and timed decisions on it instead of the node clock ('' = node clock)
     publish_depth: 10                       # history depth of the csi publisher (reliable: how far a subscriber may fall behind)
     reconfigure_after_s: 10.0               # re-apply the router configuration after this long without frames, s (0 = off; recovers from a router reboot)
     service_timeout_s: 60.0                 # how long configure_csi waits for the router, s

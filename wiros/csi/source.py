@@ -70,8 +70,8 @@ class UdpSource:
     ``allowed_sources``: router host names or IPv4 addresses; datagrams from any other address are dropped.
     ``accept``: optional predicate on decoded datagrams (the receiver's MAC filter); rejects count as ``mac_filter``.
     ``max_batch``: most datagrams handled per :meth:`read` call, which bounds the time one call takes.
-    ``clock``: the time base of frame stamps, s (default: the kernel's receive time, wall clock). A node on a
-    simulated clock passes its clock: frames are then stamped when read, on that clock.
+    ``stamp``: maps a datagram's receive time (the kernel's, wall clock) to its frame stamp, s (default: the wall
+    time itself). A node on a simulated clock passes that clock's mapping.
     """
 
     def __init__(self, bind_address: str = "0.0.0.0", port: int = NEXMON_UDP_PORT,
@@ -79,7 +79,7 @@ class UdpSource:
                  frame_timeout_s: float = 0.05, rx_id: str = "", chip: str | None = None,
                  expected_chains: Iterable[tuple[int, int]] | None = None, max_batch: int = 2048,
                  accept: Callable[[Datagram], bool] | None = None,
-                 clock: Callable[[], float] | None = None) -> None:
+                 stamp: Callable[[float], float] | None = None) -> None:
         if not 0 <= int(port) <= 65535:
             raise ParameterError(f"UDP port {port} out of range 0..65535")
         if frame_timeout_s <= 0:
@@ -90,7 +90,7 @@ class UdpSource:
         self.chip = chip
         self.max_batch = int(max_batch)
         self.accept = accept
-        self.clock = clock
+        self.stamp = stamp
         self.assembler = FrameAssembler(expected_chains, timeout_s=frame_timeout_s, rx_id=rx_id)
         self.datagrams_received = 0        # every datagram read from the socket
         self.datagrams_decoded = 0         # decoded and accepted into assembly
@@ -135,8 +135,6 @@ class UdpSource:
             if exc.errno == errno.ECONNREFUSED:  # ICMP error queued on the socket: not a datagram
                 return None
             raise
-        if self.clock is not None:
-            return (data + b"\0" if flags & socket.MSG_TRUNC else data), addr[0], self.clock()
         t = time.time()
         for level, kind, blob in anc:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(blob) >= _TIMESPEC.size:
@@ -144,7 +142,7 @@ class UdpSource:
                 t = sec + nsec * 1e-9
         if flags & socket.MSG_TRUNC:
             data = data + b"\0"  # keep it longer than any valid payload so it counts as oversized
-        return data, addr[0], t
+        return data, addr[0], (t if self.stamp is None else self.stamp(t))
 
     def _handle(self, data: bytes, src: str, t: float) -> list[Frame]:
         self.datagrams_received += 1
@@ -209,7 +207,7 @@ class UdpSource:
             else:
                 for item in items:
                     frames.extend(self._handle(*item))
-        frames.extend(self.assembler.poll(time.time() if self.clock is None else self.clock()))
+        frames.extend(self.assembler.poll(time.time() if self.stamp is None else self.stamp(time.time())))
         return frames
 
     def flush(self) -> list[Frame]:

@@ -93,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lag-topic", action="append", default=[], help="a CsiStatus topic whose lag_s paces the clock")
     p.add_argument("--lag-high-s", type=float, default=0.5)
     p.add_argument("--lag-low-s", type=float, default=0.15)
-    p.add_argument("--publish-hz", type=float, default=50.0)
+    # /clock costs each subscribed node 2-4% of a core at 50 Hz here; the CSI nodes, whose stamps need better than
+    # 50 ms, read the clock file instead
+    p.add_argument("--publish-hz", type=float, default=20.0)
     p.add_argument("--end-s", type=float, default=math.inf, help="simulated time at which the clock stops for good")
     args, ros_args = p.parse_known_args(argv)
 

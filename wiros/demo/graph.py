@@ -6,10 +6,11 @@ scene clock (:mod:`wiros.demo.clock`, paused at simulated time 0 until the runne
 in-process paramiko server) and last the CSI nodes (one per router; each listens on its own UDP port and is ready
 once it has configured its router over SSH).
 
-Every ROS node runs with ``use_sim_time`` on the scene clock's ``/clock``, so every timed decision (scans and
-channel switches, windows, re-anchoring, thinning) is on simulated time; the bearing nodes' and the recorder's lag
-reports pace that clock (it pauses while one of them is behind), and the queues on the CSI path are deep enough to
-hold what arrives before a pause takes effect.
+Every ROS node runs on simulated time, so every timed decision (scans and channel switches, windows, re-anchoring,
+thinning) is on scene time: the CSI nodes read the scene clock file itself (``scene_clock_file``: exact frame stamps
+from the kernel receive times), the others run with ``use_sim_time`` on the clock's ``/clock``. The bearing nodes'
+and the recorder's lag reports, the CSI nodes' router commands and late router emitters pace that clock (it pauses
+for them), and the queues on the CSI path are deep enough to hold what arrives before a pause takes effect.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import yaml
 from wiros.demo.scenario import DemoConfig, KidnapSpec
 from wiros.demo.source import KIDNAP_ENV
 from wiros.errors import ParameterError
+from wiros.sim.simclock import CLOCK_FILE
 
 # node key -> (python module, what it is)
 NODE_MODULES = {"csi": "wiros.ros.csi_node", "bearing": "wiros.ros.bearing_node", "slam": "wiros_slam.node",
@@ -218,7 +220,9 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
         params = {**_prepare_ssh(r, ssh), "udp_bind_address": "127.0.0.1", "udp_port": r.udp_port,
                   "router_address": r.address, "channel": 36 if not r.is_robot else r.channel, "bw": cfg.bw_mhz,
                   "nss_mask": cfg.nss_mask, "retry_attempts": 20, "retry_base_delay_s": 0.5, "retry_max_delay_s": 2.0,
-                  "ssh_connect_timeout_s": 5.0, "reconfigure_after_s": 15.0, "use_sim_time": True,
+                  "ssh_connect_timeout_s": 5.0, "reconfigure_after_s": 15.0,
+                  # the scene clock itself, not /clock: exact frame stamps from the kernel receive times
+                  "scene_clock_file": str(registry / CLOCK_FILE),
                   "publish_depth": CSI_QUEUE_DEPTH, "status_period_s": 0.25}
         if r.is_robot:
             params.update(cfg.robot_csi_params)

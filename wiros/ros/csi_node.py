@@ -48,6 +48,7 @@ from wiros.params import coerce_types
 from wiros.resources import config_path
 from wiros.ros.runtime import run_node
 from wiros.secret_env import take_env_secret
+from wiros.sim.simclock import SimClock
 
 NODE_NAME = "wiros_csi_node"
 PASSWORD_ENV = "WIROS_SSH_PASSWORD"
@@ -91,6 +92,8 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "retry_base_delay_s": (0.5, "first retry delay, doubled per attempt, s"),
     "retry_max_delay_s": (10.0, "cap of the retry delay, s"),
     "status_period_s": (1.0, "period of the status topic, s"),
+    "scene_clock_file": ("", "a simulator's shared scene clock (wiros.sim.simclock file, the demo's): frame stamps "
+                             "and timed decisions on it instead of the node clock ('' = node clock)"),
     "publish_depth": (10, "history depth of the csi publisher (reliable: how far a subscriber may fall behind)"),
     "reconfigure_after_s": (10.0, "re-apply the router configuration after this long without frames, s (0 = off;"
                                   " recovers from a router reboot)"),
@@ -249,11 +252,15 @@ class CsiNode(Node):
         self._last_apply_t = time.monotonic()
         self._apply_pending: Future | None = None
 
-        # every stamp and timed decision (frames, scans, switches, the watchdog) on the node clock: wall time on a
-        # robot, the scene's simulated time under use_sim_time (the demo)
+        # every stamp and timed decision (frames, scans, switches, the watchdog) on one clock: the node clock (wall
+        # time on a robot, /clock under use_sim_time), or a simulator's scene clock file, which also maps each
+        # datagram's kernel receive time exactly (no /clock quantisation)
+        self._scene_clock = SimClock(c.scene_clock_file) if c.scene_clock_file else None
+        stamp = self._scene_clock.stamp_s if self._scene_clock is not None else \
+            ((lambda _wall: self._now_s()) if self._sim_time() else None)
         source = UdpSource(c.udp_bind_address, c.udp_port, [c.router_ip], rcvbuf_bytes=c.udp_rcvbuf_bytes,
                            frame_timeout_s=c.frame_timeout_s, rx_id=c.rx_id, expected_chains=c.expected_chains,
-                           clock=self._now_s if self._sim_time() else None)
+                           stamp=stamp)
         self.receiver = CsiReceiver(source, self._capture.mac_filter)
         self.receiver.set_expected_channel(c.channel, c.bw)
         host, port = source.address
@@ -568,7 +575,9 @@ class CsiNode(Node):
         return s
 
     def _now_s(self) -> float:
-        """The node clock, s (simulated time under use_sim_time)."""
+        """The node's time base, s: the scene clock when given, else the node clock (simulated under use_sim_time)."""
+        if self._scene_clock is not None:
+            return self._scene_clock.stamp_s()
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _sim_time(self) -> bool:

@@ -86,10 +86,12 @@ class SimClock:
         wall = time.time() if wall_unix_s is None else wall_unix_s
         return min(end, sim0 + max(0.0, wall - wall0) * rate)
 
-    def stamp_s(self) -> float:
-        """The ROS stamp of now: ``epoch + t_sim``, s."""
+    def stamp_s(self, wall_unix_s: float | None = None) -> float:
+        """The ROS stamp of now (or of wall time ``wall_unix_s``, e.g. a datagram's kernel receive time):
+        ``epoch + t_sim``, s."""
         epoch, wall0, sim0, rate, end = self._read()
-        return epoch + min(end, sim0 + max(0.0, time.time() - wall0) * rate)
+        wall = time.time() if wall_unix_s is None else wall_unix_s
+        return epoch + min(end, sim0 + max(0.0, wall - wall0) * rate)
 
     def close(self) -> None:
         self._map.close()
