@@ -37,7 +37,9 @@ csi_params: {}
 # the robot's receiver scans every 5 s (10 m of corridor) and follows the strongest AP (its channel): robot-side
 # bearings to the AP it follows (only APs on its current channel are heard) and the channel-switch events of the
 # report. It keeps beaconing on 36 (the AP routers listen there).
-robot_csi_params: {channel: 36, scan_period_s: 5.0, scan_settle_s: 1, auto_switch: true, switch_min_dwell_s: 4.0,
+# A scan holds the scene clock (router commands take no scene time), so waiting for beacons (scan_settle_s)
+# would only cost wall time: the virtual router reports the scan at once.
+robot_csi_params: {channel: 36, scan_period_s: 5.0, scan_settle_s: 0, auto_switch: true, switch_min_dwell_s: 4.0,
                    switch_margin_db: 3.0, switch_lock_mac: false}   # no MAC lock: the IoT devices stay audible
 # SLAM (wiros/config/slam_node.yaml; dotted section.key): the bearing nodes' sigmas include the 20 MHz multipath
 # floor (6.2 deg, wiros.bearing.pipeline.MULTIPATH_FLOOR_DEG, fitted per bearing on this scene among others); their
