@@ -18,6 +18,12 @@ captures; 40 MHz: fitted by bench/bench_sigma_floor.py on simulated scenes with 
 
 Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
 
+Batches: :meth:`BearingPipeline.process_batch` takes many frames at once (a node's queue, a whole capture in
+``wiros bearings``) and gives the same results as :meth:`~BearingPipeline.process` frame by frame; the gating,
+preprocessing and windows still run per frame, the estimates are vectorised over frames
+(:meth:`~wiros.bearing.algorithms.base.BearingEstimator.estimate_batch`, bench/RESULTS.md "Batched bearing
+estimation").
+
 Chains and the array: only the CSI chains the array lists are used (``ArrayGeometry.chains``). A frame whose
 received chains do not fit the array is reported once per (receiver, chain set) in ``warnings``: extra chains are
 ignored; fewer than two usable chains is an ``array_mismatch`` drop.
@@ -27,12 +33,13 @@ from __future__ import annotations
 
 from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
 from wiros.arrays import ArrayGeometry
 from wiros.bearing.algorithms import estimate_aod, make_estimator
-from wiros.bearing.algorithms.base import Grid
+from wiros.bearing.algorithms.base import Estimate, Grid
 from wiros.bearing.calibration import CalibrationStore
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared, preprocess
@@ -161,13 +168,61 @@ class BearingPipeline:
             raise TypeError(f"BearingPipeline.process takes a wiros.csi.frames.Frame, got {type(frame).__name__} "
                             f"(simulated frames: wiros.sim.frames.frame_from_sim)")
         with_profile = self.with_profile if with_profile is None else bool(with_profile)
+        staged = self._admit(frame)
+        if isinstance(staged, Drop):
+            return staged
+        p, window = staged
+        try:
+            est = self.estimator.estimate(window, with_profile=with_profile)
+        except BearingError as exc:
+            return self._drop(frame, getattr(exc, "reason", "error"), str(exc))
+        return self._emit(frame, p, window, est)
+
+    def process_batch(self, frames: Sequence[Frame], *, with_profile: bool | None = None) -> list[Bearing | Drop]:
+        """Many frames in (what a node found queued, or a whole capture); one :class:`Bearing` or :class:`Drop` per
+        frame out, in input order, equal to calling :meth:`process` on each in turn (up to rounding:
+        tests/test_bearing_batch.py checks AoA and relative sigma within 1e-7 and identical drops).
+
+        Gating, preprocessing, calibration monitoring and the per-transmitter windows run frame by frame exactly as
+        in :meth:`process` (so every frame sees the window it would have seen); the estimates of all admitted frames
+        are then computed at once by :meth:`BearingEstimator.estimate_batch`, vectorised over frames by the
+        estimators that implement it. A malformed frame becomes its counted :class:`Drop` without affecting its
+        neighbours. Raises TypeError, before touching any state, when an item is not a
+        :class:`~wiros.csi.frames.Frame`."""
+        frames = list(frames)
+        for frame in frames:
+            if not isinstance(frame, Frame):
+                raise TypeError(f"BearingPipeline.process_batch takes wiros.csi.frames.Frame objects, got "
+                                f"{type(frame).__name__} (simulated frames: wiros.sim.frames.frame_from_sim)")
+        with_profile = self.with_profile if with_profile is None else bool(with_profile)
+        out: list[Bearing | Drop | None] = [None] * len(frames)
+        admitted: list[int] = []
+        staged: list[tuple[Prepared, list[Prepared]]] = []
+        for i, frame in enumerate(frames):
+            res = self._admit(frame)
+            if isinstance(res, Drop):
+                out[i] = res
+            else:
+                admitted.append(i)
+                staged.append(res)
+        results = self.estimator.estimate_batch([w for _, w in staged], with_profile=with_profile) if staged else []
+        for i, (p, window), est in zip(admitted, staged, results):
+            frame = frames[i]
+            if isinstance(est, BearingError):
+                out[i] = self._drop(frame, getattr(est, "reason", "error"), str(est))
+            else:
+                out[i] = self._emit(frame, p, window, est)
+        return out      # type: ignore[return-value]   (every slot is filled above)
+
+    def _admit(self, frame: Frame) -> Drop | tuple[Prepared, list[Prepared]]:
+        """The per-frame stage before estimation: count the frame, expire silent transmitters, gate on RSSI and
+        calibration, preprocess, feed the calibration monitor and add the frame to its transmitter's window.
+        Returns the frame's :class:`Drop`, or (prepared frame, its window snapshot)."""
         self.n_in += 1
         t = float(frame.t)
         self._expire(t)
         rssi = frame.rssi_dbm
-        if rssi is None or not np.isfinite(rssi):
-            rssi = float("nan")
-        elif rssi < self.rssi_threshold_dbm:
+        if rssi is not None and np.isfinite(rssi) and rssi < self.rssi_threshold_dbm:
             return self._drop(frame, "low_rssi", f"RSSI {rssi} dBm below {self.rssi_threshold_dbm:g}")
         rx_id = str(frame.rx_id)
         cal = None
@@ -187,8 +242,14 @@ class BearingPipeline:
                 key = (rx_id, int(frame.chan), int(frame.bw_mhz))
                 if self.monitor.observe(key, p):
                     self.newly_stale.append(key)
-            window = self._window_for((rx_id, str(frame.txmac)), p)
-            est = self.estimator.estimate(window, with_profile=with_profile)
+        except BearingError as exc:
+            return self._drop(frame, getattr(exc, "reason", "error"), str(exc))
+        return p, self._window_for((rx_id, str(frame.txmac)), p)
+
+    def _emit(self, frame: Frame, p: Prepared, window: list[Prepared], est: Estimate) -> Bearing | Drop:
+        """The per-frame stage after estimation: AoD from a MIMO transmitter, finiteness, the multipath sigma
+        floor; the frame's :class:`Bearing` (or its :class:`Drop`)."""
+        try:
             aod, sigma_aod = est.aod_rad, est.sigma_aod_rad
             if aod is None and self.tx_array is not None and est.range_m is not None:
                 out = estimate_aod(window[-1:], est.aoa_rad, est.range_m, self.array.positions_for(p.rx_chains),
@@ -204,9 +265,11 @@ class BearingPipeline:
         if self.multipath_floor:
             floor = multipath_floor_rad(int(frame.bw_mhz)) if self.sigma_floor_rad is None else self.sigma_floor_rad
             sigma = float(min(np.pi, np.hypot(sigma, floor)))
-        return Bearing(t, rx_id, str(frame.txmac).lower(), int(frame.chan), int(frame.bw_mhz), float(rssi),
-                       float(est.aoa_rad), aod, sigma, sigma_aod, self.algorithm, p.calibrated, int(frame.seq),
-                       est.profile)
+        rssi = frame.rssi_dbm
+        rssi = float("nan") if rssi is None or not np.isfinite(rssi) else float(rssi)
+        return Bearing(float(frame.t), str(frame.rx_id), str(frame.txmac).lower(), int(frame.chan),
+                       int(frame.bw_mhz), rssi, float(est.aoa_rad), aod, sigma, sigma_aod, self.algorithm,
+                       p.calibrated, int(frame.seq), est.profile)
 
     @staticmethod
     def _fits_without_mask(frame: Frame) -> bool:

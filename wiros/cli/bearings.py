@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+BATCH_FRAMES = 256      # frames per BearingPipeline.process_batch call (bounded memory, vectorised estimation)
+
 
 def register(sub) -> None:
     p = sub.add_parser("bearings", help="estimate bearings from a capture (.pcap/.mcap/.db3/.bag) to a CSV")
@@ -50,15 +52,22 @@ def run(args: argparse.Namespace) -> int:
     macs = {m.lower() for m in args.mac}
     bearings = []
     n_read = 0
+    pending = []                                # frames estimated together (BearingPipeline.process_batch)
+
+    def flush() -> None:
+        bearings.extend(b for b in pipe.process_batch(pending) if isinstance(b, Bearing))
+        pending.clear()
+
     for frame in tqdm(iter_frames(args.capture, rx_id=args.rx_id), desc="bearings", unit="frame", disable=None):
         n_read += 1
         if macs and frame.txmac.lower() not in macs:
             continue
         if (args.start_s is not None and frame.t < args.start_s) or (args.end_s is not None and frame.t > args.end_s):
             continue
-        b = pipe.process(frame)
-        if isinstance(b, Bearing):
-            bearings.append(b)
+        pending.append(frame)
+        if len(pending) >= BATCH_FRAMES:
+            flush()
+    flush()
     for line in pipe.warnings:
         print(f"warning: {args.capture}: {line}", file=sys.stderr)
     if store is not None and bearings and not any(b.calibrated for b in bearings):

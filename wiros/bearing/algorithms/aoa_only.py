@@ -1,5 +1,6 @@
 """``aoa_only``: covariance beamscan (Bartlett) over the window: ``P(θ) = a(θ)ᴴ R a(θ)`` with
-``R = Σ_frames Σ_k Σ_tx h hᴴ`` (receive chains x receive chains). 1-D; no range, so no direct-path selection."""
+``R = Σ_frames Σ_k Σ_tx h hᴴ`` (receive chains x receive chains). 1-D; no range, so no direct-path selection.
+Batched (:meth:`AoaOnlyEstimator.estimate_windows`): stacked covariances, one real GEMM for every window's scan."""
 
 from __future__ import annotations
 
@@ -7,6 +8,10 @@ import numpy as np
 
 from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, SigmaParams, angle_steering, estimate_snr,
                                            interp_grid, refine_peak_1d, register)
+from wiros.bearing.algorithms.batch import (AnglePlan, calibrated_sigma_batch, chunks, csi_power_and_snr,
+                                            group_indices, refine_peak_batch)
+from wiros.bearing.errors import BearingError
+from wiros.bearing.preprocess import Prepared
 from wiros.bearing.types import Profile
 
 
@@ -16,6 +21,34 @@ def spatial_covariance(frames) -> np.ndarray:
         x = f.csi.transpose(1, 0, 2).reshape(f.csi.shape[1], -1)
         r = r + x @ x.conj().T
     return r
+
+
+def frame_covariances(csi: np.ndarray) -> np.ndarray:
+    """:func:`spatial_covariance` of each frame of ``csi`` (F, K, M, T): (F, M, M). One stacked real Gram of the
+    float view (no transposed copy of the CSI), whose (m, n) blocks hold the sums over subcarriers and streams."""
+    n_f, k, m, t = csi.shape
+    v = np.ascontiguousarray(csi).view(np.float64).reshape(n_f, k, 2 * m * t)
+    g = np.matmul(v.transpose(0, 2, 1), v).reshape(n_f, m, t, 2, m, t, 2)
+    re = np.einsum("fmtanta->fmn", g)
+    im = np.einsum("fmtnt->fmn", g[:, :, :, 1, :, :, 0]) - np.einsum("fmtnt->fmn", g[:, :, :, 0, :, :, 1])
+    return re + 1j * im
+
+
+def window_covariances(windows: list[list[Prepared]]) -> np.ndarray:
+    """:func:`spatial_covariance` of every window (F, M, M); each distinct frame's covariance is computed once (in
+    stacks of equal CSI shape) and the window sums are taken oldest first, as the per-window path adds them."""
+    if all(len(w) == 1 for w in windows) and len({w[0].csi.shape for w in windows}) == 1:
+        return frame_covariances(np.stack([w[0].csi for w in windows]))
+    unique: dict[int, Prepared] = {}
+    for w in windows:
+        for f in w:
+            unique.setdefault(id(f), f)
+    cov: dict[int, np.ndarray] = {}
+    frames = list(unique.values())
+    for idx in group_indices(f.csi.shape for f in frames).values():
+        for i, r in zip(idx, frame_covariances(np.stack([frames[i].csi for i in idx]))):
+            cov[id(frames[i])] = r
+    return np.stack([sum(cov[id(f)] for f in w) for w in windows])
 
 
 @register
@@ -37,3 +70,52 @@ class AoaOnlyEstimator(BearingEstimator):
         sigma = self.sigma_model(p, theta, snr, n_snap, power, i, float(power[i] / (m * np.trace(r).real)))
         prof = Profile(power, self.grid.theta_rad, None, "aoa") if with_profile else None
         return Estimate(theta, sigma, profile=prof)
+
+    def estimate_windows(self, windows: list[list[Prepared]], with_profile: bool) -> list[Estimate | BearingError]:
+        """Vectorised over windows: stacked covariances, the Hermitian beamscan of all of them as one real GEMM
+        (:class:`~wiros.bearing.algorithms.batch.AnglePlan`), batched peak refinement, SNR and sigma model."""
+        out: list[Estimate | BearingError | None] = [None] * len(windows)
+        grid = self.grid
+        periodic = grid.periodic
+        step = grid.theta_rad[1] - grid.theta_rad[0]
+        prm = self.sigma_params
+        keys = (self._scan_key(w[-1]) for w in windows)
+        for idx in group_indices(keys).values():
+            for part in chunks(idx):
+                ws = [windows[i] for i in part]
+                p = ws[0][-1]
+                plan = self._scan_plan(p)
+                csi = np.stack([w[-1].csi for w in ws])                                    # (F, K, M, T)
+                r = frame_covariances(csi) if all(len(w) == 1 for w in ws) else window_covariances(ws)
+                power = (plan.basis @ plan.coefficients_cov(r)).T                          # (F, n_theta)
+                np.maximum(power, 0.0, out=power)
+                i = power.argmax(axis=1)
+                theta = grid.theta_rad[0] + step * refine_peak_batch(power, i, periodic)
+                _, snr = csi_power_and_snr(csi, p.baseband_hz)
+                if snr is None:
+                    snr = np.array([estimate_snr(w[-1].csi, w[-1].baseband_hz) for w in ws])
+                n_tx = p.csi.shape[2]
+                n_snap = np.array([sum(f.csi.shape[2] for f in w) / max(1, n_tx) for w in ws]) * n_tx
+                m = r.shape[1]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    fit = power[np.arange(len(ws)), i] / (m * np.einsum("fmm->f", r).real)
+                sigma = calibrated_sigma_batch(self.positions(p), theta, p.freqs_hz, snr, n_snap, grid.theta_rad,
+                                               periodic, power, i, prm.kappa, prm.floor_rad, prm.ambiguity_rel_std,
+                                               fit)
+                for f, (k, t, s) in enumerate(zip(part, theta.tolist(), sigma.tolist())):
+                    prof = Profile(power[f].copy(), grid.theta_rad, None, "aoa") if with_profile else None
+                    out[k] = Estimate(t, s, profile=prof)
+        return out      # type: ignore[return-value]
+
+    def _scan_key(self, p: Prepared) -> tuple:
+        return p.chan, p.bw_mhz, p.rx_chains.tobytes(), p.csi.shape
+
+    def _scan_plan(self, p: Prepared) -> AnglePlan:
+        key = ("scan", p.chan, p.bw_mhz, p.rx_chains.tobytes())
+        plan = self._batch_cache.get(key)
+        if plan is None:
+            plan = AnglePlan.build(self.positions(p), self.grid.theta_rad, float(np.mean(p.freqs_hz)))
+            if len(self._batch_cache) > 32:
+                self._batch_cache.clear()
+            self._batch_cache[key] = plan
+        return plan

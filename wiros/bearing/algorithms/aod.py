@@ -4,6 +4,7 @@ The direct path is found on the receive side first (2-D matched filter, earliest
 frame's channel is then beamformed onto it, ``g[n] = Σ_km conj(a_rx(θ̂)_m t(d̂)_k) h[k, m, n]``, which leaves the
 transmit array response of the direct path; AoD = argmax of the transmit beamscan ``Σ_frames |b(φ)ᴴ g|²``.
 Transmit-side chain offsets are not calibrated here (they bias AoD exactly as receive offsets bias AoA).
+Batched (:meth:`AodEstimator.estimate_windows`): the receive side as the batched ``fft``, AoD per window.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ import numpy as np
 from wiros.arrays import ArrayGeometry, rtac86u_ula
 from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, Grid, SigmaParams, angle_steering, aoa_sigma,
                                            delay_steering, interp_grid, refine_peak_1d, register)
+from wiros.bearing.algorithms.fft import fft_vectors
+from wiros.bearing.errors import BearingError
+from wiros.bearing.preprocess import Prepared
 from wiros.convention import fold_to_front, wrap_angle
 
 
@@ -62,3 +66,18 @@ class AodEstimator(BearingEstimator):
         if out is not None:
             est.aod_rad, est.sigma_aod_rad = out[0], out[1]
         return est
+
+    def estimate_windows(self, windows: list[list[Prepared]], with_profile: bool) -> list[Estimate | BearingError]:
+        """The receive-side direct path of all windows vectorised (as ``fft``), then each window's AoD."""
+        out: list[Estimate | BearingError] = []
+        for frames, est in zip(windows, self.batch_2d(windows, with_profile, fft_vectors)):
+            if isinstance(est, Estimate):
+                try:
+                    aod = estimate_aod(frames, est.aoa_rad, est.range_m, self.positions(frames[-1]), self.tx_array)
+                except BearingError as exc:
+                    est = exc
+                else:
+                    if aod is not None:
+                        est.aod_rad, est.sigma_aod_rad = aod[0], aod[1]
+            out.append(est)
+        return out

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import ClassVar, Sequence
+from typing import Callable, ClassVar, Sequence
 
 import numpy as np
 
 from wiros.arrays import ArrayGeometry
-from wiros.bearing.errors import BadCsi, UnknownAlgorithm
+from wiros.bearing.algorithms.batch import (AnglePlan, DelayPlan, Scan2D, calibrated_sigma_batch, chunks,
+                                            csi_power_and_snr, group_indices, scan_2d_batch)
+from wiros.bearing.errors import BadCsi, BearingError, UnknownAlgorithm
 from wiros.bearing.preprocess import Prepared
 from wiros.bearing.types import Profile
 from wiros.convention import SPEED_OF_LIGHT_M_S, fold_to_front, wrap_angle
@@ -296,6 +298,13 @@ def spatial_snr(csi: np.ndarray) -> float:
     return max(float(w[0] - rest) / (m * rest), 0.0)
 
 
+MIN_VECTORISED = 3      # estimate_batch loops the per-window path below this many windows (measured: the vectorised
+                        # path costs 1.3-2.7x a per-frame estimate for one frame, and gains from three on)
+
+# make_vectors(windows, newest CSI (F, K, M, T), its Σ|h|² (F,)) -> (vectors (F, K, M, C), energy (F,), ok (F,))
+MakeVectors = Callable[[list[list[Prepared]], np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
 class BearingEstimator:
     """Base class. Subclasses set ``name``, ``profile_kind`` and implement :meth:`estimate_window`."""
 
@@ -312,34 +321,105 @@ class BearingEstimator:
         self.sigma_scale = float(sigma_scale)
         self.options = options
         self._conj_cache: dict = {}
+        self._batch_cache: dict = {}
+        self._chains_fit: dict[tuple[str, bytes], bool] = {}
         self._y_linear = bool(array.is_y_axis_linear)
 
     def positions(self, p: Prepared) -> np.ndarray:
         return self.array.positions_for(p.rx_chains)
 
-    def estimate(self, window: Prepared | Sequence[Prepared], with_profile: bool = True) -> Estimate:
-        """Estimate from one prepared frame or a window of them (oldest first)."""
+    def select_window(self, window: Prepared | Sequence[Prepared]) -> list[Prepared]:
+        """The frames of ``window`` (oldest first) the estimator uses: those on the newest frame's receive chains,
+        channel and bandwidth (only the newest for single-frame estimators). Raises :class:`BadCsi` for an empty
+        window or a newest frame whose chains do not fit the array."""
         frames = [window] if isinstance(window, Prepared) else list(window)
         if not frames:
             raise BadCsi("empty window", "empty_window")
         newest = frames[-1]
-        if not self.array.has_chains(newest.rx_chains):
+        key = (newest.rx_chains.dtype.str, newest.rx_chains.tobytes())
+        fits = self._chains_fit.get(key)
+        if fits is None:
+            fits = self.array.has_chains(newest.rx_chains)
+            if len(self._chains_fit) > 64:
+                self._chains_fit.clear()
+            self._chains_fit[key] = fits
+        if not fits:
             raise BadCsi(f"frame chains {newest.rx_chains.tolist()} do not fit array {self.array.name!r} (chains "
                          f"{list(self.array.chains)})", "array_mismatch")
-        frames = [f for f in frames if np.array_equal(f.rx_chains, newest.rx_chains) and f.chan == newest.chan
-                  and f.bw_mhz == newest.bw_mhz] if self.uses_window else [newest]
-        est = self.estimate_window(frames, with_profile)
+        if not self.uses_window or len(frames) == 1:
+            return [newest]
+        return [f for f in frames if np.array_equal(f.rx_chains, newest.rx_chains) and f.chan == newest.chan
+                and f.bw_mhz == newest.bw_mhz]
+
+    def estimate(self, window: Prepared | Sequence[Prepared], with_profile: bool = True) -> Estimate:
+        """Estimate from one prepared frame or a window of them (oldest first)."""
+        est = self.estimate_window(self.select_window(window), with_profile)
         if not np.isfinite(est.aoa_rad):
             raise BadCsi("estimator produced a non-finite angle", "nonfinite_estimate")
         est.aoa_rad = self.fold(est.aoa_rad)
         est.sigma_aoa_rad = float(min(np.pi, est.sigma_aoa_rad * self.sigma_scale))
         return est
 
+    def estimate_batch(self, windows: Sequence[Prepared | Sequence[Prepared]],
+                       with_profile: bool = False) -> list[Estimate | BearingError]:
+        """:meth:`estimate` of many windows at once (e.g. every frame a node found queued, or a whole capture):
+        one result per window, in order, each an :class:`Estimate` or the :class:`BearingError` that
+        :meth:`estimate` would have raised for that window (a bad window never costs its neighbours).
+
+        Estimators that gain from it implement :meth:`estimate_windows` in vectorised numpy; the others (and any
+        batch of fewer than :data:`MIN_VECTORISED` windows) run the per-window :meth:`estimate_window` in a loop.
+        Either way the results equal :meth:`estimate`'s up to rounding (tests/test_bearing_batch.py)."""
+        out: list[Estimate | BearingError | None] = [None] * len(windows)
+        jobs: list[int] = []
+        selected: list[list[Prepared]] = []
+        for i, window in enumerate(windows):
+            try:
+                selected.append(self.select_window(window))
+                jobs.append(i)
+            except BearingError as exc:
+                out[i] = exc
+        if len(selected) >= MIN_VECTORISED:
+            results = self.estimate_windows(selected, with_profile)
+        else:                       # too few to gain: the per-window path (a node's single queued frame, live)
+            results = BearingEstimator.estimate_windows(self, selected, with_profile)
+        good: list[Estimate] = []
+        for i, res in zip(jobs, results):
+            if isinstance(res, Estimate) and not np.isfinite(res.aoa_rad):
+                res = BadCsi("estimator produced a non-finite angle", "nonfinite_estimate")
+            out[i] = res
+            if isinstance(res, Estimate):
+                good.append(res)
+        if good:
+            theta = np.array([e.aoa_rad for e in good], float)
+            folded = fold_to_front(theta) if self._y_linear else wrap_angle(theta)
+            sigma = np.minimum(np.pi, np.array([e.sigma_aoa_rad for e in good], float) * self.sigma_scale)
+            for e, a, s in zip(good, np.atleast_1d(folded).tolist(), sigma.tolist()):
+                e.aoa_rad, e.sigma_aoa_rad = a, s
+        return out      # type: ignore[return-value]   (every slot is filled above)
+
     def fold(self, theta: float) -> float:
         return float(fold_to_front(theta)) if self._y_linear else float(wrap_angle(theta))
 
     def estimate_window(self, frames: list[Prepared], with_profile: bool) -> Estimate:
         raise NotImplementedError
+
+    def estimate_windows(self, windows: list[list[Prepared]], with_profile: bool) -> list[Estimate | BearingError]:
+        """Batched :meth:`estimate_window` on windows already checked by :meth:`select_window`: one
+        :class:`Estimate` (angle not yet folded or scaled) or :class:`BearingError` per window. This default loops;
+        vectorised estimators override it."""
+        out: list[Estimate | BearingError] = []
+        for frames in windows:
+            try:
+                out.append(self.estimate_window(frames, with_profile))
+            except BearingError as exc:
+                out.append(exc)
+        return out
+
+    def estimate_windows_each(self, windows: list[list[Prepared]], with_profile: bool,
+                              items: Sequence[int]) -> dict[int, Estimate | BearingError]:
+        """The default (looped) :meth:`estimate_windows` on ``windows[i]`` for ``i`` in ``items``: the fallback of
+        a vectorised implementation for windows it does not vectorise."""
+        return dict(zip(items, BearingEstimator.estimate_windows(self, [windows[i] for i in items], with_profile)))
 
     # helpers shared by the 2-D estimators ------------------------------------------------------------------
     def steering(self, p: Prepared) -> tuple[np.ndarray, np.ndarray]:
@@ -399,6 +479,99 @@ class BearingEstimator:
         sigma = self.sigma_model(newest, theta, snr, len(frames), curv_power[:, j], i, fit)
         prof = Profile(power, self.grid.theta_rad, self.grid.range_m, "aoa_range") if with_profile else None
         return Estimate(theta, sigma, profile=prof, range_m=rng, n_paths=n_paths)
+
+    # batched helpers (estimate_windows of the 2-D estimators) ------------------------------------------------
+    def batch_key(self, frames: list[Prepared]) -> tuple:
+        """Windows with equal keys are estimated together: same channel, bandwidth, receive chains and CSI shapes."""
+        newest = frames[-1]
+        shapes = tuple(f.csi.shape for f in frames) if self.uses_window else newest.csi.shape
+        return newest.chan, newest.bw_mhz, newest.rx_chains.tobytes(), newest.baseband_hz.size, shapes
+
+    def batch_plans(self, p: Prepared) -> tuple[DelayPlan, AnglePlan]:
+        """The (delay, angle) plans of :mod:`wiros.bearing.algorithms.batch` for frames like ``p`` (cached)."""
+        key = (p.chan, p.bw_mhz, p.rx_chains.tobytes(), p.baseband_hz.size)
+        hit = self._batch_cache.get(key)
+        if hit is None:
+            hit = (DelayPlan.build(p.baseband_hz, self.grid.range_m),
+                   AnglePlan.build(self.positions(p), self.grid.theta_rad, float(np.mean(p.freqs_hz))))
+            if len(self._batch_cache) > 32:
+                self._batch_cache.clear()
+            self._batch_cache[key] = hit
+        return hit
+
+    def scan_2d_batch(self, vectors: np.ndarray, p: Prepared, full_power: bool = False) -> Scan2D:
+        """Batched matched filter + direct path (:func:`~wiros.bearing.algorithms.batch.scan_2d_batch`) of
+        ``vectors`` (F, K, M, C) of frames like ``p``; ``full_power`` keeps the float64 profiles."""
+        delay, angle = self.batch_plans(p)
+        grid = self.grid
+        return scan_2d_batch(delay, angle, vectors, grid.theta_rad, grid.range_m, grid.periodic,
+                             self.direct_path_threshold, full_power)
+
+    def finish_2d_batch(self, scan: Scan2D, windows: list[list[Prepared]], with_profile: bool,
+                        energy: np.ndarray, snr: np.ndarray | None) -> list[Estimate]:
+        """Batched :meth:`finish_2d` (beamformer profiles) of windows of one :meth:`batch_key`: ``energy`` (F,) as
+        in :meth:`finish_2d`, ``snr`` (F,) of the newest frames (None: computed per frame); ``scan.power`` is
+        needed for profiles."""
+        newest = windows[0][-1]
+        grid = self.grid
+        if snr is None:
+            snr = np.array([estimate_snr(w[-1].csi, w[-1].baseband_hz) for w in windows])
+        energy = np.asarray(energy, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fit = np.where(energy != 0, scan.peak / np.where(energy != 0, energy, 1.0), np.nan)
+        n_snap = np.array([len(w) for w in windows], float) * newest.csi.shape[2]
+        prm = self.sigma_params
+        sigma = calibrated_sigma_batch(self.positions(newest), scan.theta_rad, newest.freqs_hz, snr, n_snap,
+                                       grid.theta_rad, grid.periodic, scan.cut, scan.i, prm.kappa, prm.floor_rad,
+                                       prm.ambiguity_rel_std, fit)
+        out = []
+        for f, (t, s, r) in enumerate(zip(scan.theta_rad.tolist(), sigma.tolist(), scan.range_m.tolist())):
+            prof = None
+            if with_profile and scan.power is not None:
+                prof = Profile(np.ascontiguousarray(scan.power[:, f, :]), grid.theta_rad, grid.range_m, "aoa_range")
+            out.append(Estimate(t, s, profile=prof, range_m=r))
+        return out
+
+    def batch_2d(self, windows: list[list[Prepared]], with_profile: bool,
+                 make_vectors: MakeVectors) -> list[Estimate | BearingError]:
+        """The shared body of the 2-D estimators' :meth:`estimate_windows`. Windows are grouped by
+        :meth:`batch_key`; each group's matched filters run in chunks of
+        :data:`~wiros.bearing.algorithms.batch.SUB_BATCH` frames (cache-sized), its direct-path sigma model once.
+        ``make_vectors(windows, csi, csi_power)`` returns (vectors (F, K, M, C), energy (F,), ok (F,) bool) of a
+        chunk (``csi``: the newest frames' CSI stacked, ``csi_power`` their ``Σ|h|²``); windows it marks not ok go
+        through the per-window :meth:`estimate_window`."""
+        out: list[Estimate | BearingError | None] = [None] * len(windows)
+        for idx in group_indices(self.batch_key(w) for w in windows).values():
+            kept: list[int] = []
+            scans: list[Scan2D] = []
+            energies: list[np.ndarray] = []
+            snrs: list[np.ndarray | None] = []
+            for part in chunks(idx):
+                ws = [windows[i] for i in part]
+                csi = np.stack([w[-1].csi for w in ws])
+                csi_power, snr = csi_power_and_snr(csi, ws[0][-1].baseband_hz)
+                vectors, energy, ok = make_vectors(ws, csi, csi_power)
+                if not ok.all():
+                    for i, res in self.estimate_windows_each(windows, with_profile,
+                                                             [part[k] for k in np.flatnonzero(~ok)]).items():
+                        out[i] = res
+                    keep = np.flatnonzero(ok)
+                    if keep.size == 0:
+                        continue
+                    part = [part[k] for k in keep]
+                    vectors, energy, snr = vectors[keep], energy[keep], None if snr is None else snr[keep]
+                scans.append(self.scan_2d_batch(vectors, windows[part[0]][-1], full_power=with_profile))
+                kept += part
+                energies.append(energy)
+                snrs.append(snr)
+            if not kept:
+                continue
+            snr_all = None if any(x is None for x in snrs) else np.concatenate(snrs)
+            ests = self.finish_2d_batch(Scan2D.concatenate(scans), [windows[i] for i in kept], with_profile,
+                                        np.concatenate(energies), snr_all)
+            for i, est in zip(kept, ests):
+                out[i] = est
+        return out      # type: ignore[return-value]
 
     def sigma_model(self, p: Prepared, theta: float, snr: float, n_frames: int, cut: np.ndarray | None = None,
                     i_peak: int | None = None, fit_fraction: float | None = None) -> float:
