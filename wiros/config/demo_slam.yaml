@@ -61,4 +61,4 @@ devices:
   - {id: phone, mac: "02:00:00:00:02:03", position: [27.0, 0.4], array: single, channel: 36, tx_power_dbm: 15}
 nodes: {bearing: true, slam: true, localizer: true, iot: true}
 ssh: auto                    # auto = real sshd when root and /usr/sbin/sshd exist, else paramiko
-start_lead_s: 4.0            # simulated time 0 is this long after the routers are launched
+start_lead_s: 4.0            # wall seconds between the graph being up and the scene clock starting

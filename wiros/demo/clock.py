@@ -2,12 +2,13 @@
 
 Creates the scene's shared clock (``DIR/clock.bin``, :mod:`wiros.sim.simclock`) and its time origin
 (``DIR/epoch.json``), paused at simulated time 0. Simulated time starts when the demo runner writes ``DIR/go``
-(every process of the graph is up by then) and stops for good at ``DIR/hold``; in between it runs at ``--rate`` unless a consumer falls behind:
-the bearing nodes' and the recorder's status (``rf_msgs/CsiStatus.lag_s`` on each ``--lag-topic``) pause it,
-and so do a CSI node's status in state ``configuring`` (a router command runs) and a virtual router whose emitter
-fell behind (``DIR/lag.<router_id>``; :class:`wiros.demo.pacing.Pacer`). Publishes ``/clock`` (rosgraph_msgs/Clock, ``epoch + t_sim``) for the nodes
-that run with ``use_sim_time``. Prints ``epoch <unix time>`` when ready; on SIGINT/SIGTERM writes
-``DIR/pacing.json`` (pauses, paused wall seconds, worst lag) and exits.
+(every process of the graph is up by then) and stops for good at ``--end-s`` or ``DIR/hold``. In between it runs at
+``--rate`` unless a consumer falls behind (:class:`wiros.demo.pacing.Pacer`): the bearing nodes' and the recorder's
+status (``rf_msgs/CsiStatus.lag_s`` on each ``--lag-topic``) pause it, and so do a CSI node's status in state
+``configuring`` (a router command runs) and a virtual router whose emitter fell behind (``DIR/lag.<router_id>``).
+Publishes ``/clock`` (rosgraph_msgs/Clock, ``epoch + t_sim``) for the nodes that run with ``use_sim_time``. Prints
+``epoch <unix time>`` when ready; on SIGINT/SIGTERM writes ``DIR/pacing.json`` (pauses, paused wall seconds, worst
+lag) and exits.
 """
 
 from __future__ import annotations
@@ -182,8 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         st = pacer.stats
         (registry / PACING_FILE).write_text(json.dumps({
-            "pauses": st.pauses, "holds": st.holds, "pause_timeouts": st.timeouts, "paused_wall_s": round(st.paused_wall_s, 3),
-            "worst_lag_s": round(st.worst_lag_s, 3), "t_sim_end_s": round(clock.now_s(), 3)}))
+            "pauses": st.pauses, "holds": st.holds, "pause_timeouts": st.timeouts,
+            "paused_wall_s": round(st.paused_wall_s, 3), "worst_lag_s": round(st.worst_lag_s, 3),
+            "t_sim_end_s": round(clock.now_s(), 3)}))
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

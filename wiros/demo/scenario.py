@@ -67,7 +67,7 @@ class DemoConfig:
     iot_params: dict = field(default_factory=dict)
     nodes: dict = field(default_factory=lambda: {"bearing": True, "slam": True, "localizer": True, "iot": True})
     ssh: str = "auto"                # auto (real sshd when root and /usr/sbin/sshd exist) | sshd | paramiko
-    start_lead_s: float = 3.0        # simulated time starts this long after the routers are launched
+    start_lead_s: float = 3.0        # wall seconds between the graph being up and the scene clock starting
     impairments: dict = field(default_factory=lambda: {"chain_offsets": False})
     devices: list[dict] = field(default_factory=list)    # extra static transmitters added to the scene (IoT mapper)
     source: str = ""
