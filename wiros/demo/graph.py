@@ -241,5 +241,5 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
     return plan
 
 
-__all__ = ["CSI_QUEUE_DEPTH", "END_MARGIN_S", "GraphPlan", "NODE_MODULES", "RECORDER_STATUS_TOPIC", "RouterPlan", "build_graph",
-           "module_available", "ssh_mode"]
+__all__ = ["CSI_QUEUE_DEPTH", "END_MARGIN_S", "GraphPlan", "NODE_MODULES", "RECORDER_STATUS_TOPIC", "RouterPlan",
+           "build_graph", "module_available", "ssh_mode"]

@@ -420,8 +420,8 @@ class CsiNode(Node):
         result = client.scan(settle_s=self.cfg.scan_settle_s, reapply=False)
         self._configure_router(client, cap)   # a scan leaves monitor mode: resume capture at once
         t = self._now_s()
-        self.get_logger().info(f"scan at {t0:.3f}: {len(result.aps_5g)} APs at 5 GHz, {len(result.aps_2g)} at 2.4 GHz; "
-                               f"capture interrupted {t - t0:.2f} s ({time.monotonic() - wall0:.2f} s wall)")
+        self.get_logger().info(f"scan at {t0:.3f}: {len(result.aps_5g)} APs at 5 GHz, {len(result.aps_2g)} at "
+                               f"2.4 GHz; capture interrupted {t - t0:.2f} s ({time.monotonic() - wall0:.2f} s wall)")
         msg = AccessPoints()
         msg.header.stamp = _stamp(t)
         msg.header.frame_id = self.cfg.rx_id

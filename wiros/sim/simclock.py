@@ -5,9 +5,10 @@ The scene clock maps wall time to simulated time piecewise linearly::
     t_sim = min(end_s, sim_anchor_s + (time.time() - wall_anchor_unix_s) * rate)
 
 The writer (the demo's clock process) changes ``rate`` (0 pauses the scene, < 1 slows it) by re-anchoring at the
-current simulated time, so simulated time never jumps or runs backwards; it stops exactly at ``end_s``. Readers (virtual routers, simulated
-odometry, the demo runner) map the file and compute ``t_sim`` without a system call beyond ``time.time()``. A
-sequence counter makes reads consistent while the writer updates (a seqlock: odd while writing).
+current simulated time, so simulated time never jumps or runs backwards; it stops exactly at ``end_s``. Readers
+(virtual routers, simulated odometry, the CSI nodes, the demo runner) map the file and compute ``t_sim`` without a
+system call beyond ``time.time()``. A sequence counter makes reads consistent while the writer updates (a seqlock:
+odd while writing).
 
 ROS stamps of a scene are ``epoch_unix_s + t_sim``; the clock process publishes the same on ``/clock`` for nodes
 with ``use_sim_time``.
