@@ -50,6 +50,7 @@ def test_slam_node_publishes(tmp_path, ros_processes):  # noqa: F811
                           30.0), "slam_node did not subscribe"
         bi = 0
         t_end = 150.0
+        since_sync = 0           # messages published since slam_node last caught up
         for i in range(0, len(run.odom.t), 5):
             t = float(run.odom.t[i])
             if t > t_end:
@@ -64,15 +65,21 @@ def test_slam_node_publishes(tmp_path, ros_processes):  # noqa: F811
                 m.aod_rad = m.sigma_aod_rad = math.nan
                 pub_b.publish(m)
                 bi += 1
+                since_sync += 1
             o = Odometry()
             o.header.stamp.sec, o.header.stamp.nanosec = int(t), int((t - int(t)) * 1e9)
             x, y, yaw = run.odom.poses[i]
             o.pose.pose.position.x, o.pose.pose.position.y = float(x), float(y)
             o.pose.pose.orientation.z, o.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
             pub_o.publish(o)
+            since_sync += 1
             node.executor.spin_once(timeout_sec=0.002)
-            if (i // 5) % 25 == 24:  # let the node catch up so no queue overflows on a loaded machine
-                spin_until(node, lambda: bool(got["pose"]) and _stamp_s(got["pose"][-1]) >= t - 1.0, 10.0)
+            # wait for slam_node to catch up (a pose for this very odometry message) well before its queues (odometry
+            # 50, bearings 200) could overflow: on a loaded machine a fixed pace lost messages (a 19 m path error)
+            if since_sync >= 40:
+                assert spin_until(node, lambda: bool(got["pose"]) and _stamp_s(got["pose"][-1]) >= t - 1e-3, 120.0), \
+                    f"slam_node did not catch up with t = {t:.1f} s"
+                since_sync = 0
         assert spin_until(node, lambda: len(got["markers"]) > 0 and len(got["markers"][-1].markers) > 0, 30.0)
         spin_until(node, lambda: False, 1.0)
     assert len(got["pose"]) > 100 and len(got["tf"]) > 100
