@@ -210,7 +210,7 @@ def run(args: argparse.Namespace) -> dict:
     obs = None
     try:
         from wiros.csi.router import configure_command
-        from wiros.sim.shell import ControlClient
+        from wiros.sim.control import ControlClient
         source = "bench.load.replay:make_source" if args.mode == "replay" else "simulator"
         routers = []
         for i, (addr, port) in enumerate(zip(addrs, ports)):

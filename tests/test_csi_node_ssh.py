@@ -22,8 +22,8 @@ from sshd_fixture import AP36_MAC, AP157_MAC, udp_receiver, virtual_router_facto
 from rf_msgs.msg import ChannelSwitch, CsiStatus, Wifi  # noqa: E402
 from rf_msgs.srv import ConfigureCSI  # noqa: E402
 
-from wiros.sim.router import CommandError  # noqa: E402
-from wiros.sim.shell import ControlClient  # noqa: E402
+from wiros.sim.errors import CommandError  # noqa: E402
+from wiros.sim.control import ControlClient  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.ssh, pytest.mark.slow, pytest.mark.timeout(240)]
 

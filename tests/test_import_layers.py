@@ -1,5 +1,6 @@
 """The layers of docs/architecture.md, checked on the source: the core (csi, bearing, factors, sim and the apps'
-solvers) imports neither rclpy nor the ROS layer (wiros.ros), at module level or inside functions."""
+solvers) imports neither rclpy nor the ROS layer (wiros.ros), at module level or inside functions; and no module of
+wiros/ or apps/ takes part in an import circle."""
 
 from __future__ import annotations
 
@@ -49,3 +50,178 @@ def test_the_walker_finds_ros_imports(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    from rclpy.node import Node\n    import wiros.ros.convert\n")
     assert [m for _, m in _imports(f)] == ["rclpy.node", "wiros.ros.convert"]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# No import circles among the modules of wiros/ and apps/
+
+TREES = ("wiros", "apps")
+
+
+def _app_aliases(root: Path) -> dict[str, str]:
+    """Source dir -> installed package name (``apps/slam`` -> ``wiros_slam``), from pyproject's package-dir."""
+    import tomllib
+    pyproject = root / "pyproject.toml"
+    if not pyproject.exists():
+        return {}
+    dirs = tomllib.loads(pyproject.read_text()).get("tool", {}).get("setuptools", {}).get("package-dir", {})
+    return {src.strip("/"): name for name, src in dirs.items()}
+
+
+def _module_index(root: Path) -> dict[str, Path]:
+    """Every importable name of every module under :data:`TREES` -> its file (an app module has two names:
+    ``apps.slam.backend`` and ``wiros_slam.backend``)."""
+    aliases = _app_aliases(root)
+    index: dict[str, Path] = {}
+    for tree in TREES:
+        for path in sorted((root / tree).rglob("*.py")):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            names = [".".join(parts)]
+            for src, alias in aliases.items():
+                prefix = src.split("/")
+                if parts[:len(prefix)] == prefix:
+                    names.append(".".join([alias, *parts[len(prefix):]]))
+            for name in names:
+                index[name] = path
+    return index
+
+
+def _runtime_nodes(tree: ast.AST):
+    """All nodes except the bodies of ``if TYPE_CHECKING:`` (imports a type checker reads and Python never runs)."""
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        yield node
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            stack.extend(node.orelse)
+            continue
+        stack.extend(ast.iter_child_nodes(node))
+
+
+def _import_graph(root: Path) -> dict[Path, dict[Path, int]]:
+    """module file -> {imported module file: line of the first such import}, over imports at module level and
+    inside functions (relative ones resolved), for the modules of :func:`_module_index` only."""
+    index = _module_index(root)
+    names_of: dict[Path, str] = {}
+    for name, path in index.items():
+        names_of.setdefault(path, name)
+    graph: dict[Path, dict[Path, int]] = {}
+    for path, own in names_of.items():
+        package = own if path.name == "__init__.py" else own.rpartition(".")[0]
+        edges: dict[Path, int] = {}
+        for node in _runtime_nodes(ast.parse(path.read_text(), str(path))):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[:len(package.split(".")) - (node.level - 1)]
+                    base = ".".join(up + ([base] if base else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in index else base for a in node.names]
+            for target in targets:
+                while target and target not in index:        # import a.b.c of a non-module attribute: a.b
+                    target = target.rpartition(".")[0]
+                dep = index.get(target)
+                if dep is not None and dep != path:
+                    edges.setdefault(dep, node.lineno)
+        graph[path] = edges
+    return graph
+
+
+def _cyclic_groups(graph: dict[Path, dict[Path, int]]) -> list[set[Path]]:
+    """The strongly connected groups of more than one module (Tarjan): each holds at least one import circle."""
+    order: dict[Path, int] = {}
+    low: dict[Path, int] = {}
+    stack: list[Path] = []
+    on_stack: set[Path] = set()
+    groups: list[set[Path]] = []
+
+    def visit(v: Path) -> None:
+        order[v] = low[v] = len(order)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.get(v, {}):
+            if w not in order:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], order[w])
+        if low[v] == order[v]:
+            group = set()
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                group.add(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                groups.append(group)
+
+    for v in sorted(graph):
+        if v not in order:
+            visit(v)
+    return groups
+
+
+def _shortest_cycle(graph: dict[Path, dict[Path, int]], group: set[Path]) -> list[tuple[Path, int]]:
+    """A shortest circle through the group's first module (breadth first), as ``[(module, line of its import of
+    the next), ...]``; the first module is implicitly repeated at the end."""
+    start = min(group)
+    parent: dict[Path, Path] = {}
+    queue = [start]
+    while queue:
+        v = queue.pop(0)
+        nxt = [w for w in sorted(graph[v]) if w in group]
+        if start in nxt:
+            path = [v]
+            while path[-1] != start:
+                path.append(parent[path[-1]])
+            path.reverse()
+            return [(m, graph[m][path[(i + 1) % len(path)]]) for i, m in enumerate(path)]
+        for w in nxt:
+            if w not in parent and w != start:
+                parent[w] = v
+                queue.append(w)
+    raise AssertionError(f"no circle through {start} in its strongly connected group")
+
+
+def _import_cycles(root: Path) -> list[list[tuple[Path, int]]]:
+    """One import circle per strongly connected group of the modules under ``root`` (see :func:`_shortest_cycle`)."""
+    graph = _import_graph(root)
+    return [_shortest_cycle(graph, group) for group in _cyclic_groups(graph)]
+
+
+def _describe(cycle: list[tuple[Path, int]], root: Path) -> str:
+    return " -> ".join(f"{m.relative_to(root)}:{line}" for m, line in cycle) + f" -> {cycle[0][0].relative_to(root)}"
+
+
+def test_no_import_cycles():
+    graph = _import_graph(ROOT)
+    found = [f"{_describe(_shortest_cycle(graph, g), ROOT)}\n    (tied up: "
+             f"{', '.join(str(m.relative_to(ROOT)) for m in sorted(g))})" for g in _cyclic_groups(graph)]
+    assert not found, "import circles (module:line of its import of the next):\n" + "\n".join(found)
+
+
+def test_the_cycle_finder_reports_a_cycle(tmp_path):
+    """The check can fail: a circle closed by a function-level, relative import through an app alias is found,
+    and a ``TYPE_CHECKING`` import is not one."""
+    (tmp_path / "pyproject.toml").write_text('[tool.setuptools.package-dir]\nmyapp = "apps/my"\n')
+    (tmp_path / "wiros" / "sub").mkdir(parents=True)
+    (tmp_path / "apps" / "my").mkdir(parents=True)
+    (tmp_path / "wiros" / "__init__.py").write_text("")
+    (tmp_path / "wiros" / "sub" / "__init__.py").write_text("")
+    (tmp_path / "wiros" / "sub" / "a.py").write_text("from wiros.sub import b\n")
+    (tmp_path / "wiros" / "sub" / "b.py").write_text("import os\n\n\ndef f():\n    from myapp.c import x\n")
+    (tmp_path / "wiros" / "sub" / "t.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                                                     "    from wiros.sub import a\n")
+    (tmp_path / "apps" / "my" / "__init__.py").write_text("")
+    (tmp_path / "apps" / "my" / "c.py").write_text("from .d import y\nx = 1\n")
+    (tmp_path / "apps" / "my" / "d.py").write_text("import wiros.sub.a\nimport wiros.sub.t\ny = 2\n")
+    cycles = _import_cycles(tmp_path)
+    assert [_describe(c, tmp_path) for c in cycles] == [
+        "apps/my/c.py:1 -> apps/my/d.py:1 -> wiros/sub/a.py:1 -> wiros/sub/b.py:5 -> apps/my/c.py"]
+    (tmp_path / "wiros" / "sub" / "b.py").write_text("import os\n")
+    assert _import_cycles(tmp_path) == []

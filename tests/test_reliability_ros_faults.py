@@ -35,7 +35,7 @@ from wiros.bearing.preprocess import subcarrier_plan  # noqa: E402
 from wiros.csi.channels import channel_frequency_hz  # noqa: E402
 from wiros.csi.router import configure_command  # noqa: E402
 from wiros.sim.impairments import ChainOffsets  # noqa: E402
-from wiros.sim.shell import ControlClient  # noqa: E402
+from wiros.sim.control import ControlClient  # noqa: E402
 
 pytestmark = [pytest.mark.ros]
 
@@ -147,7 +147,8 @@ def test_router_reboot_mid_stream_reconnects_and_flags_stale_calibration(virtual
 @pytest.mark.timeout(90)
 def test_ssh_unreachable_at_start_receives_meanwhile_then_configures(virtual_router_factory, ros_processes,
                                                                      tmp_path):
-    from wiros.sim.sshd import SshdServer, known_hosts_line, sshd_available
+    from wiros.sim.ssh_keys import known_hosts_line
+    from wiros.sim.sshd import SshdServer, sshd_available
     reason = sshd_available()
     if reason:
         pytest.skip(f"real sshd unavailable: {reason}")

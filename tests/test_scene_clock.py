@@ -113,7 +113,9 @@ def scene_yaml() -> str:
 
 def test_a_router_emits_nothing_while_the_scene_clock_is_paused(tmp_path):
     from wiros.csi.channels import encode_chanspec
-    from wiros.sim.router import CsiParams, Emitter, SimulatorSource, VirtualRouter
+    from wiros.sim.router import Emitter
+    from wiros.sim.router_source import SimulatorSource
+    from wiros.sim.router_state import CsiParams, VirtualRouter
     scene = tmp_path / "scene.yaml"
     scene.write_text(scene_yaml())
     source = SimulatorSource(scene, seed=1)
@@ -180,7 +182,10 @@ def test_the_clock_stops_exactly_at_its_end(tmp_path):
 
 
 def test_an_emitter_behind_the_scene_clock_says_so_until_it_caught_up(tmp_path):
-    from wiros.sim.router import BeaconRegistry, Emitter, SimulatorSource, VirtualRouter
+    from wiros.sim.beacons import BeaconRegistry
+    from wiros.sim.router import Emitter
+    from wiros.sim.router_source import SimulatorSource
+    from wiros.sim.router_state import VirtualRouter
     scene = tmp_path / "scene.yaml"
     scene.write_text(scene_yaml())
     registry = BeaconRegistry(tmp_path / "registry")

@@ -17,7 +17,9 @@ from pathlib import Path
 import pytest
 
 from wiros.csi.channels import encode_chanspec
-from wiros.sim.router import CsiParams, Emitter, SimulatorSource, VirtualRouter
+from wiros.sim.router import Emitter
+from wiros.sim.router_source import SimulatorSource
+from wiros.sim.router_state import CsiParams, VirtualRouter
 
 EMITTER_ADDRESS = "127.0.0.77"       # the emitter binds (address, 5500); a loopback address no other test uses
 DATAGRAMS_PER_FRAME = 16             # 4x4 AP, all cores and streams

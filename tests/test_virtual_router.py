@@ -15,9 +15,16 @@ from sshd_fixture import AP36_MAC, AP157_MAC, write_test_scene  # noqa: E402
 
 from wiros.csi.channels import encode_chanspec  # noqa: E402
 from wiros.csi.nexmon import decode_datagram  # noqa: E402
-from wiros.sim.router import (BeaconRegistry, CsiParams, Emitter, NotLoopbackError, RouterProcessConfig,  # noqa: E402
-                              SimulatorSource, VirtualRouter, main as router_main, require_loopback)
-from wiros.sim.shell import ControlClient, parse, parse_chanspec_text, run_command  # noqa: E402
+from wiros.sim.beacons import BeaconRegistry  # noqa: E402
+from wiros.sim.control import ControlClient  # noqa: E402
+from wiros.sim.errors import NotLoopbackError  # noqa: E402
+from wiros.sim.netutil import require_loopback  # noqa: E402
+from wiros.sim.router import Emitter, RouterProcessConfig, main as router_main  # noqa: E402
+from wiros.sim.router_source import SimulatorSource  # noqa: E402
+from wiros.sim.router_state import CsiParams, VirtualRouter  # noqa: E402
+from wiros.sim.shell import run_command  # noqa: E402
+from wiros.sim.shell_syntax import parse  # noqa: E402
+from wiros.sim.tool_formats import parse_chanspec_text  # noqa: E402
 
 CONFIGURE_157 = ("sh /jffs/csi/reload.sh && /usr/sbin/wl -i eth6 up && /usr/sbin/wl -i eth6 radio on && "
                  "/usr/sbin/wl -i eth6 country UG && /usr/sbin/wl -i eth6 monitor 1 && /sbin/ifconfig eth6 up && "
@@ -280,7 +287,7 @@ def test_paramiko_server_with_host_key_verification(scene, registry, tmp_path):
 
 
 def test_control_socket_round_trip(scene, registry, tmp_path):
-    from wiros.sim.router import ControlServer
+    from wiros.sim.control import ControlServer
     router = make_router(scene, registry)
     server = ControlServer(router, tmp_path / "ctl.sock").start()
     try:

@@ -16,7 +16,7 @@ from sshd_fixture import AP36_MAC, AP157_MAC, sshd_routers, udp_receiver, virtua
 
 from wiros.csi.errors import DecodeError  # noqa: E402
 from wiros.csi.nexmon import decode_datagram  # noqa: E402
-from wiros.sim.shell import ControlClient  # noqa: E402
+from wiros.sim.control import ControlClient  # noqa: E402
 from wiros.sim.sshd import descendants  # noqa: E402
 
 pytestmark = [pytest.mark.ssh, pytest.mark.slow]

@@ -9,13 +9,13 @@ import bisect
 import threading
 from typing import Any, Sequence
 
-from wiros.sim.router import SimulatorSource
+from wiros.sim.router_source import SimulatorSource
 
 LOOP_S = 1.0
 
 
 class ReplaySource:
-    """:class:`wiros.sim.router.CsiSource` serving a recorded loop of the simulator's output (see module doc)."""
+    """:class:`wiros.sim.router_state.CsiSource` serving a recorded loop of the simulator's output (see module doc)."""
 
     def __init__(self, scene: Any, seed: int = 0) -> None:
         self.inner = SimulatorSource(scene, seed)

@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from wiros.sim.router import config_from_args, serve
-    from wiros.sim.shell import ControlClient
+    from wiros.sim.control import ControlClient
 
     if args.router_command == "serve":
         return serve(config_from_args(args))

@@ -99,7 +99,7 @@ class GraphPlan:
 def _prepare_ssh(r: RouterPlan, ssh: str) -> dict:
     """Generate the router's keys and known_hosts up front, so the CSI node can start (strict host-key check)
     before its router does."""
-    from wiros.sim.sshd import ensure_keys, known_hosts_line
+    from wiros.sim.ssh_keys import ensure_keys, known_hosts_line
     keys = ensure_keys(r.state_dir / "ssh")
     keys.known_hosts.write_text(known_hosts_line(r.address, r.ssh_port, keys.host_key_pub))
     return {"router_host": r.address, "ssh_port": r.ssh_port, "ssh_user": "root" if ssh == "sshd" else "admin",

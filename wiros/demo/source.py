@@ -14,8 +14,8 @@ KIDNAP_ENV = "WIROS_DEMO_KIDNAP"
 
 
 def make_source(scene, seed: int = 0):
-    """A :class:`wiros.sim.router.SimulatorSource` of ``scene`` whose robot is teleported as the demo asks."""
-    from wiros.sim.router import SimulatorSource
+    """A :class:`wiros.sim.router_source.SimulatorSource` of ``scene`` whose robot is teleported as the demo asks."""
+    from wiros.sim.router_source import SimulatorSource
 
     src = SimulatorSource(scene, seed)
     spec = os.environ.get(KIDNAP_ENV, "").strip()

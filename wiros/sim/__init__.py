@@ -11,6 +11,10 @@ The core API (no ROS needed)::
 Modules: :mod:`~wiros.sim.channel` (paths -> CSI), :mod:`~wiros.sim.multipath` (image-source tracing),
 :mod:`~wiros.sim.scene`, :mod:`~wiros.sim.impairments`, :mod:`~wiros.sim.motion`, :mod:`~wiros.sim.encoding`,
 :mod:`~wiros.sim.engine`, :mod:`~wiros.sim.crb`, :mod:`~wiros.sim.scenarios` (``wiros sim`` output).
+
+The virtual router (a simulated nexmon RT-AC86U on loopback): :mod:`~wiros.sim.router` (the process and its
+emitter), :mod:`~wiros.sim.router_state`, :mod:`~wiros.sim.router_source`, :mod:`~wiros.sim.beacons`,
+:mod:`~wiros.sim.control`, :mod:`~wiros.sim.shell`, and SSH in :mod:`~wiros.sim.sshd` / :mod:`~wiros.sim.ssh_server`.
 """
 
 import importlib

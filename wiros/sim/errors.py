@@ -1,4 +1,4 @@
-"""Typed errors of the simulator."""
+"""Typed errors of the simulator and of the virtual router."""
 
 from wiros.errors import InputFileError, ParameterError, WirosError
 
@@ -18,4 +18,30 @@ class UnknownNode(SimError, KeyError):
         return str(self.args[0]) if self.args else "unknown node"
 
 
-__all__ = ["InputFileError", "ParameterError", "SceneError", "SimError", "UnknownNode", "WirosError"]
+class VirtualRouterError(WirosError):
+    """Base class of virtual-router errors."""
+
+
+class CommandError(VirtualRouterError):
+    """A router tool rejected its arguments; ``message`` is what the tool prints on stderr, ``rc`` its exit code."""
+
+    def __init__(self, message: str, rc: int = 1) -> None:
+        super().__init__(message)
+        self.message = message
+        self.rc = rc
+
+
+class RouterOffline(VirtualRouterError):
+    """The router is rebooting (or stopped): no SSH, no UDP."""
+
+
+class NotLoopbackError(VirtualRouterError, ParameterError):
+    """A bind or destination address outside 127.0.0.0/8: the virtual router never leaves loopback."""
+
+
+class SshdUnavailable(WirosError):
+    """sshd cannot run here (not installed, not root, or it failed to start)."""
+
+
+__all__ = ["CommandError", "InputFileError", "NotLoopbackError", "ParameterError", "RouterOffline", "SceneError",
+           "SimError", "SshdUnavailable", "UnknownNode", "VirtualRouterError", "WirosError"]

@@ -1,10 +1,7 @@
 """The virtual router's command line: interprets the command strings a real nexmon RT-AC86U accepts over SSH.
 
-Nothing is ever passed to a real shell. A command string is split into words and operators by a small scanner
-that only tracks quoting (operators inside quotes are literal), and each run of words is split with
-:func:`shlex.split`. Supported syntax: ``&&``, ``||``, ``;``, newlines, a trailing ``&`` (background), and the
-redirections ``<F``, ``>F``, ``>>F``, ``N>F``, ``N>&M`` where only ``/dev/null`` may be opened. ``$``, backticks and
-parentheses are not special: they stay literal characters of an argument, so ``$(reboot)`` is just a bad argument.
+Nothing is ever passed to a real shell: :mod:`wiros.sim.shell_syntax` parses the string, and the interpreter here
+runs each command against the router's typed operations. Only ``/dev/null`` may be opened by a redirection.
 
 Commands (paths as on the router): ``wl -i IFACE up|down|radio on|off|country CC|monitor 0|1|chanspec [X]|scan|
 scanresults``, ``ifconfig IFACE up|down``, ``/jffs/csi/nexutil -I IFACE -s500 -b -l38 -v B64`` (and ``-g501``),
@@ -13,331 +10,40 @@ scanresults``, ``ifconfig IFACE up|down``, ``/jffs/csi/nexutil -I IFACE -s500 -b
 :data:`MAX_SLEEP_S`), ``reboot``, ``echo``, ``cat`` of a few ``/proc`` and ``/tmp`` files, ``uptime``, ``hostname``,
 ``cd``, ``true``, ``false``. Anything else: ``sh: X: not found`` on stderr, exit 127.
 
-As a program (the sshd ``ForceCommand``): ``python -m wiros.sim.shell --control SOCKET`` runs
-``$SSH_ORIGINAL_COMMAND`` against the router process behind the control socket (:class:`ControlClient`).
+The router is a :class:`~wiros.sim.router_state.VirtualRouter` (in-process) or a
+:class:`~wiros.sim.control.ControlClient` (the router process behind its control socket): both offer the same
+methods.
 """
 
 from __future__ import annotations
 
-import argparse
 import getopt
-import json
 import os
 import re
-import shlex
-import socket
-import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
-from wiros.csi.channels import (BAND_2G, BW_MHZ_TO_CODE, decode_chanspec, encode_chanspec,
-                                valid_control_channels)
-from wiros.csi.errors import BadChanspec
 from wiros.errors import ParameterError
-from wiros.sim.router import (API_METHODS, IFACES, CommandError, CsiParams, RouterOffline, ScanEntry, _from_json)
+from wiros.sim.errors import CommandError, RouterOffline
+from wiros.sim.router_state import IFACES, CsiParams
+from wiros.sim.shell_syntax import AndOr, ShellSyntaxError, SimpleCommand, parse
+from wiros.sim.tool_formats import format_chanspec, format_scan_entry, makecsiparams, parse_chanspec_text, strtol
 
 MAX_SLEEP_S = 30.0
-MAX_COMMAND_CHARS = 16384
 RELOAD_MARKER = "/tmp/home/root/reload.txt"
 CSI_DIR = "/jffs/csi"
 _SCRIPTS = ("setup.sh", "configcsi.sh", "reload.sh", "send.sh")
-_OPERATORS = ("&&", "||", ">>", ">&", "<&", ";", "&", "|", ">", "<", "\n")
 
 
 @dataclass
 class ShellResult:
+    """What an SSH client gets back from one command string."""
+
     stdout: str
     stderr: str
     rc: int
 
-
-class ShellSyntaxError(Exception):
-    pass
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Parsing
-
-@dataclass
-class SimpleCommand:
-    argv: list[str]
-    redirects: list[tuple[int, str, str]] = field(default_factory=list)   # (fd, op, target)
-
-
-@dataclass
-class AndOr:
-    commands: list[SimpleCommand]
-    joins: list[str]           # "&&" / "||" between consecutive commands
-    background: bool = False
-
-
-def _scan(text: str) -> list[tuple[str, str]]:
-    """Split into ('words', raw text) and ('op', operator) items; operators inside quotes stay in the words."""
-    items: list[tuple[str, str]] = []
-    buf: list[str] = []
-    i, n = 0, len(text)
-    quote = ""
-    while i < n:
-        c = text[i]
-        if quote == "'":
-            buf.append(c)
-            quote = "" if c == "'" else quote
-            i += 1
-            continue
-        if quote == '"':
-            buf.append(c)
-            if c == "\\" and i + 1 < n:
-                buf.append(text[i + 1])
-                i += 2
-                continue
-            quote = "" if c == '"' else quote
-            i += 1
-            continue
-        if c in "'\"":
-            quote = c
-            buf.append(c)
-            i += 1
-            continue
-        if c == "\\" and i + 1 < n:
-            buf.extend((c, text[i + 1]))
-            i += 2
-            continue
-        op = next((o for o in _OPERATORS if text.startswith(o, i)), None)
-        if op is None:
-            buf.append(c)
-            i += 1
-            continue
-        if op in (">", ">>", ">&", "<", "<&"):
-            m = re.search(r"(?:^|\s)(\d+)$", "".join(buf))       # an IO number: "2>" but not "a2>"
-            if m:
-                del buf[len(buf) - len(m.group(1)):]
-                items.append(("words", "".join(buf)))
-                items.append(("op", m.group(1) + op))
-                buf = []
-                i += len(op)
-                continue
-        items.append(("words", "".join(buf)))
-        items.append(("op", op))
-        buf = []
-        i += len(op)
-    if quote:
-        raise ShellSyntaxError("unterminated quoted string")
-    items.append(("words", "".join(buf)))
-    return items
-
-
-def parse(text: str) -> list[AndOr]:
-    """Parse a command string into and-or lists (see module docstring); raises :class:`ShellSyntaxError`."""
-    if len(text) > MAX_COMMAND_CHARS:
-        raise ShellSyntaxError(f"command longer than {MAX_COMMAND_CHARS} characters")
-    tokens: list[tuple[str, str]] = []
-    for kind, value in _scan(text):
-        if kind == "op":
-            tokens.append(("op", value))
-        else:
-            try:
-                tokens.extend(("word", w) for w in shlex.split(value, posix=True))
-            except ValueError as exc:
-                raise ShellSyntaxError(str(exc).lower()) from None
-    lists: list[AndOr] = []
-    cur = AndOr([], [])
-    cmd = SimpleCommand([])
-    i = 0
-
-    def finish_command(op: str) -> None:
-        nonlocal cmd
-        if not cmd.argv and not cmd.redirects:
-            raise ShellSyntaxError(f"unexpected \"{op.strip() or 'newline'}\"")
-        cur.commands.append(cmd)
-        cmd = SimpleCommand([])
-
-    while i < len(tokens):
-        kind, value = tokens[i]
-        if kind == "word":
-            cmd.argv.append(value)
-        elif value in ("&&", "||"):
-            finish_command(value)
-            cur.joins.append(value)
-        elif value in (";", "&", "\n"):
-            if cmd.argv or cmd.redirects:
-                finish_command(value)
-            elif cur.commands and len(cur.joins) >= len(cur.commands):
-                raise ShellSyntaxError(f"unexpected \"{value.strip() or 'newline'}\"")
-            elif not cur.commands and value != "\n":
-                raise ShellSyntaxError(f"unexpected \"{value}\"")
-            if cur.commands:
-                cur.background = value == "&"
-                lists.append(cur)
-                cur = AndOr([], [])
-        elif value == "|":
-            raise ShellSyntaxError("pipes are not supported by the virtual router")
-        else:  # redirection
-            m = re.fullmatch(r"(\d*)(>>|>&|<&|>|<)", value)
-            assert m
-            fd = int(m.group(1)) if m.group(1) else (0 if m.group(2).startswith("<") else 1)
-            if i + 1 >= len(tokens) or tokens[i + 1][0] != "word":
-                raise ShellSyntaxError(f"unexpected redirection target after \"{value}\"")
-            cmd.redirects.append((fd, m.group(2), tokens[i + 1][1]))
-            i += 1
-        i += 1
-    if cmd.argv or cmd.redirects:
-        cur.commands.append(cmd)
-    if cur.commands:
-        if len(cur.joins) >= len(cur.commands):
-            raise ShellSyntaxError("unexpected end of file")
-        lists.append(cur)
-    elif cur.joins:
-        raise ShellSyntaxError("unexpected end of file")
-    return lists
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Chanspec text (wf_chspec_aton / wf_chspec_ntoa)
-
-def parse_chanspec_text(text: str) -> int:
-    """``157/80``, ``36/40``, ``157``, ``6``, ``6l``/``6u`` (2.4 GHz 40 MHz), optional ``2g``/``5g`` prefix,
-    or a hex chanspec ``0xe29b`` -> the d11ac chanspec. Raises :class:`ParameterError`."""
-    s = text.strip().lower()
-    if s.startswith("0x"):
-        try:
-            raw = int(s, 16)
-            decode_chanspec(raw)
-            return raw
-        except (ValueError, BadChanspec):
-            raise ParameterError(f"invalid chanspec {text!r}") from None
-    m = re.fullmatch(r"(?:(2g|5g))?(\d{1,3})(?:/(\d{2,3}))?([lu])?", s)
-    if not m:
-        raise ParameterError(f"invalid chanspec {text!r}")
-    band, ch, bw_text, side = m.group(1), int(m.group(2)), m.group(3), m.group(4)
-    is_2g = ch <= 14
-    if band and (band == "2g") != is_2g:
-        raise ParameterError(f"invalid chanspec {text!r}")
-    if side:
-        if bw_text or not is_2g or not 1 <= ch <= 13:
-            raise ParameterError(f"invalid chanspec {text!r}")
-        centre = ch + 2 if side == "l" else ch - 2
-        if not 3 <= centre <= 11:
-            raise ParameterError(f"invalid chanspec {text!r}")
-        return BAND_2G | (BW_MHZ_TO_CODE[40] << 11) | ((1 if side == "u" else 0) << 8) | centre
-    bw = int(bw_text) if bw_text else 20
-    if bw not in (20, 40, 80) or (is_2g and bw != 20) or ch not in valid_control_channels(bw):
-        raise ParameterError(f"invalid chanspec {text!r}")
-    return encode_chanspec(ch, bw)
-
-
-def format_chanspec(raw: int) -> str:
-    spec = decode_chanspec(raw)
-    ctl = spec.control_channel
-    if spec.bw_mhz == 20:
-        return str(ctl)
-    if spec.band_ghz == 2.4:
-        return f"{ctl}{'u' if spec.sideband else 'l'}"
-    return f"{ctl}/{spec.bw_mhz}"
-
-
-def _strtol(text: str) -> int:
-    """C ``strtol(text, NULL, 0)`` for the whole string: decimal, 0x hex or 0 octal."""
-    t = text.strip().lower()
-    try:
-        if t.startswith("0x"):
-            return int(t, 16)
-        if len(t) > 1 and t.startswith("0"):
-            return int(t, 8)
-        return int(t, 10)
-    except ValueError:
-        raise ParameterError(f"invalid number {text!r}") from None
-
-
-def _parse_mac(text: str) -> bytes:
-    parts = text.split(":")
-    if len(parts) != 6 or not all(re.fullmatch(r"[0-9a-fA-F]{1,2}", p) for p in parts):
-        raise ParameterError(f"invalid MAC address {text!r}")
-    return bytes(int(p, 16) for p in parts)
-
-
-def makecsiparams(argv: list[str]) -> CsiParams:
-    """The ``makecsiparams`` options: ``-c CHSPEC -C COREMASK -N NSSMASK -m MAC[,MAC..] -b BYTE -d DELAY -e 0|1``.
-
-    Defaults as nexmon's tool: collection on, core and stream masks 1, no filters, delay 0.
-    """
-    try:
-        opts, rest = getopt.getopt(argv, "c:C:N:m:b:d:e:rh")
-    except getopt.GetoptError as exc:
-        raise ParameterError(str(exc)) from None
-    if rest:
-        raise ParameterError(f"unexpected argument {rest[0]!r}")
-    o = dict(opts)
-    if "-c" not in o:
-        raise ParameterError("missing chanspec (-c)")
-    chanspec = parse_chanspec_text(o["-c"])
-    macs = tuple(_parse_mac(m) for m in o["-m"].split(",")) if "-m" in o else ()
-    if len(macs) > 4:
-        raise ParameterError("at most 4 MAC addresses")
-    core = _strtol(o.get("-C", "1"))
-    nss = _strtol(o.get("-N", "1"))
-    if not 1 <= core <= 0xF or not 1 <= nss <= 0xF:
-        raise ParameterError("core and spatial stream masks must be 0x1..0xf")
-    use_byte = "-b" in o
-    first = _strtol(o["-b"]) if use_byte else 0
-    enable = _strtol(o.get("-e", "1"))
-    if enable not in (0, 1):
-        raise ParameterError("-e takes 0 or 1")
-    return CsiParams(chanspec, bool(enable), core, nss, use_byte, first, macs, _strtol(o.get("-d", "0")))
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Control client (the router behind a Unix socket)
-
-class ControlClient:
-    """The router API (:data:`wiros.sim.router.API_METHODS`) over a control socket; errors come back typed."""
-
-    def __init__(self, path: str, timeout_s: float = 40.0) -> None:
-        self.path = path
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.sock.settimeout(timeout_s)
-        try:
-            self.sock.connect(path)
-        except OSError as exc:
-            self.sock.close()
-            raise RouterOffline(f"control socket {path}: {exc.strerror or exc}") from None
-        self._rfile = self.sock.makefile("rb")
-
-    def call(self, method: str, **params: Any) -> Any:
-        params = {k: ({"__csi_b64__": v.to_base64()} if isinstance(v, CsiParams) else v) for k, v in params.items()}
-        try:
-            self.sock.sendall((json.dumps({"method": method, "params": params}) + "\n").encode())
-            line = self._rfile.readline(1 << 20)
-        except OSError as exc:
-            raise RouterOffline(f"control socket {self.path}: {exc}") from None
-        if not line:
-            raise RouterOffline(f"control socket {self.path}: connection closed")
-        reply = json.loads(line)
-        if "error" in reply:
-            err = reply["error"]
-            if err["type"] == "RouterOffline":
-                raise RouterOffline(err["message"])
-            raise CommandError(err["message"], int(err.get("rc", 1)))
-        return _from_json(reply["result"])
-
-    def __getattr__(self, name: str) -> Callable[..., Any]:
-        if name in API_METHODS:
-            return lambda **kw: self.call(name, **kw)
-        raise AttributeError(name)
-
-    def close(self) -> None:
-        self._rfile.close()
-        self.sock.close()
-
-    def __enter__(self) -> "ControlClient":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# The interpreter
 
 class _Io:
     def __init__(self) -> None:
@@ -354,7 +60,7 @@ class _Io:
 
 
 class Interpreter:
-    """Runs parsed commands against a router (a :class:`~wiros.sim.router.VirtualRouter` or a :class:`ControlClient`).
+    """Runs parsed commands against a router (see module docstring: a router object or a control client).
 
     ``cancelled`` is polled by long-running commands (``sleep``, a foreground ``send.sh``) so a closed SSH channel
     ends them.
@@ -645,17 +351,17 @@ class Interpreter:
             return 1
         try:
             if "-s" in o:
-                ioctl = _strtol(o["-s"])
+                ioctl = strtol(o["-s"])
                 if ioctl == 500:
                     if "-b" not in o or "-v" not in o:
                         raise ParameterError("ioctl 500 needs -b -v BASE64")
                     params = CsiParams.from_base64(o["-v"])
-                    if "-l" in o and _strtol(o["-l"]) < len(params.pack()):
+                    if "-l" in o and strtol(o["-l"]) < len(params.pack()):
                         raise ParameterError(f"buffer length {o['-l']} shorter than the 34-byte struct")
                     self.router.set_csi_params(iface=iface, params=params)
                     return 0
                 raise ParameterError(f"ioctl {ioctl} is not supported by the virtual router")
-            if "-g" in o and _strtol(o["-g"]) == 501:
+            if "-g" in o and strtol(o["-g"]) == 501:
                 self.out("1" if self.router.get_csi_collect(iface=iface) else "0")
                 return 0
             raise ParameterError("usage: nexutil -I IFACE -s500 -b -l38 -v BASE64 | -g501")
@@ -749,41 +455,7 @@ _PATHS = {"/bin/echo": "cmd_echo", "/bin/true": "cmd_true", "/bin/false": "cmd_f
           "/sbin/ifconfig": "cmd_ifconfig", "/usr/sbin/brctl": "cmd_brctl"}
 
 
-def format_scan_entry(e: ScanEntry) -> str:
-    """One ``wl scanresults`` block (three lines and a blank line)."""
-    return (f'SSID: "{e.ssid}"\n'
-            f"Mode: Managed\tRSSI: {e.rssi_dbm} dBm\tSNR: {e.rssi_dbm - e.noise_dbm} dB\tnoise: {e.noise_dbm} dBm\t"
-            f"Flags: RSSI on-channel \tChannel: {format_chanspec(e.chanspec)}\n"
-            f"BSSID: {e.bssid.upper()}\tCapability: ESS ShortSlot RRM\n\n")
-
-
 def run_command(command: str, router: Any, cancelled: Callable[[], bool] | None = None) -> ShellResult:
     """Interpret one SSH exec command string against ``router``."""
     return Interpreter(router, cancelled).run(command)
 
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="wiros.sim.shell", description="Virtual router command line (sshd ForceCommand)")
-    p.add_argument("--control", required=True, help="the router process's control socket")
-    p.add_argument("--command", help="command string (default: $SSH_ORIGINAL_COMMAND)")
-    args = p.parse_args(argv)
-    command = args.command if args.command is not None else os.environ.get("SSH_ORIGINAL_COMMAND")
-    if command is None:
-        print("virtual router: interactive shells are not supported; run a command", file=sys.stderr)
-        return 1
-    try:
-        client = ControlClient(args.control)
-    except RouterOffline as exc:
-        print(f"virtual router unavailable: {exc}", file=sys.stderr)
-        return 255
-    with client:
-        res = run_command(command, client)
-    sys.stdout.write(res.stdout)
-    sys.stderr.write(res.stderr)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    return res.rc
-
-
-if __name__ == "__main__":
-    sys.exit(main())

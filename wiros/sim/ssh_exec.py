@@ -3,7 +3,7 @@
 It is run as ``python -S -I ssh_exec.py --control SOCKET`` and imports only the standard library: without ``site``
 the interpreter starts in ~15 ms instead of ~0.5 s (no site-packages, no ROS-wheel re-exec), which is what keeps a
 channel switch over real sshd as fast as on the hardware. The router process parses and runs the command
-(``exec`` on its control socket, see :mod:`wiros.sim.router`); this program only relays stdout, stderr and the
+(``exec`` on its control socket, see :mod:`wiros.sim.control`); this program only relays stdout, stderr and the
 exit status. Do not import wiros here.
 """
 

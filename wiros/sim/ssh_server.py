@@ -3,7 +3,7 @@
 Each ``exec`` request runs its command string through :func:`wiros.sim.shell.run_command` against the router, and
 returns stdout, stderr and the exit status like sshd + the router's shell would. Authentication: public key (the
 generated client key, or any key listed in ``authorized_keys``) and, if a password is set, password. The host key
-is exported in known_hosts format so clients verify it (:func:`wiros.sim.sshd.ensure_keys`).
+is exported in known_hosts format so clients verify it (:func:`wiros.sim.ssh_keys.ensure_keys`).
 
 Paramiko pitfall: the exec output must be sent from the connection thread after ``check_channel_exec_request``
 has returned True, not from inside it, or the client sees the channel closed.
@@ -20,8 +20,9 @@ from typing import Any
 
 import paramiko
 
-from wiros.sim.router import require_loopback
-from wiros.sim.sshd import KeyFiles, ensure_keys, known_hosts_line
+from wiros.sim.netutil import require_loopback
+from wiros.sim.shell import run_command
+from wiros.sim.ssh_keys import KeyFiles, ensure_keys, known_hosts_line
 
 EXEC_WAIT_S = 10.0
 IDLE_TIMEOUT_S = 600.0
@@ -86,10 +87,12 @@ class ParamikoRouterServer:
         self._stop = threading.Event()
 
     def info(self) -> dict:
+        """How a client connects: host, port, user, client key and known_hosts paths, password."""
         return {"host": self.address, "port": self.port, "user": self.user, "key_path": str(self.keys.client_key),
                 "known_hosts": str(self.keys.known_hosts), "password": self.password}
 
     def start(self) -> None:
+        """Listen and serve in daemon threads (no-op if already serving)."""
         with self._lock:
             if self._sock is not None:
                 return
@@ -147,7 +150,6 @@ class ParamikoRouterServer:
                 self._transports.discard(transport)
 
     def _session(self, transport: paramiko.Transport, iface: _ServerInterface, chan: paramiko.Channel) -> None:
-        from wiros.sim.shell import run_command
         try:
             if not iface.exec_event(chan.get_id()).wait(EXEC_WAIT_S):
                 return

@@ -1,10 +1,11 @@
 """A real OpenSSH ``sshd`` on a loopback address in front of a virtual router.
 
-:class:`SshdServer` writes, in its own directory: a host key, a client key pair with its ``authorized_keys``,
-``known_hosts`` (the host key, ``[127.0.0.x]:PORT`` form, for clients that verify host keys) and an ``sshd_config``
-that listens only on the router's address, allows only public-key login as root, and forces every session into
-``<this python> -S -I ssh_exec.py --control SOCKET``, which relays ``SSH_ORIGINAL_COMMAND`` to the router process. sshd runs in
-the foreground (``-D``) as a child of the router process; ``stop()`` ends it and its session processes.
+:class:`SshdServer` writes, in its own directory: the keys of :mod:`wiros.sim.ssh_keys` (a host key, a client key
+pair with its ``authorized_keys``, ``known_hosts`` in ``[127.0.0.x]:PORT`` form for clients that verify host keys)
+and an ``sshd_config`` that listens only on the router's address, allows only public-key login as root, and forces
+every session into ``<this python> -S -I ssh_exec.py --control SOCKET``, which relays ``SSH_ORIGINAL_COMMAND`` to the
+router process. sshd runs in the foreground (``-D``) as a child of the router process; ``stop()`` ends it and its
+session processes.
 
 sshd needs its privilege-separation directory ``/run/sshd``; it is created if missing (root only). Without root or
 without ``/usr/sbin/sshd`` :class:`SshdUnavailable` is raised (tests skip on it).
@@ -14,72 +15,22 @@ from __future__ import annotations
 
 import os
 import shlex
-import shutil
 import signal
 import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-from wiros.errors import WirosError
 from wiros.procs import descendant_pids as descendants
+from wiros.sim.errors import SshdUnavailable
+from wiros.sim.netutil import require_loopback
+from wiros.sim.ssh_keys import ensure_keys, known_hosts_line
 
 SSHD = "/usr/sbin/sshd"
 PRIVSEP_DIR = "/run/sshd"
 START_TIMEOUT_S = 10.0
 STOP_TIMEOUT_S = 3.0
-
-
-class SshdUnavailable(WirosError):
-    """sshd cannot run here (not installed, not root, or it failed to start)."""
-
-
-@dataclass(frozen=True)
-class KeyFiles:
-    host_key: Path
-    host_key_pub: Path
-    client_key: Path
-    client_key_pub: Path
-    authorized_keys: Path
-    known_hosts: Path
-
-
-def _keygen(path: Path, comment: str) -> None:
-    if path.exists():
-        return
-    if shutil.which("ssh-keygen"):
-        subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-C", comment, "-f", str(path)], check=True,
-                       stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=20)
-    else:                                   # paramiko cannot create ed25519 keys
-        import paramiko
-        key = paramiko.RSAKey.generate(2048)
-        key.write_private_key_file(str(path))
-        path.with_name(path.name + ".pub").write_text(f"{key.get_name()} {key.get_base64()} {comment}\n")
-    os.chmod(path, 0o600)
-
-
-def ensure_keys(directory: Path) -> KeyFiles:
-    """Create (once) the host key, the client key and ``authorized_keys`` in ``directory``."""
-    directory.mkdir(parents=True, exist_ok=True)
-    os.chmod(directory, 0o700)
-    host, client = directory / "ssh_host_key", directory / "client_key"
-    _keygen(host, "wiros-virtual-router-host")
-    _keygen(client, "wiros-virtual-router-client")
-    auth = directory / "authorized_keys"
-    if not auth.exists():
-        auth.write_text((directory / "client_key.pub").read_text())
-        os.chmod(auth, 0o600)
-    return KeyFiles(host, directory / "ssh_host_key.pub", client, directory / "client_key.pub", auth,
-                    directory / "known_hosts")
-
-
-def known_hosts_line(address: str, port: int, host_key_pub: Path) -> str:
-    """The known_hosts entry of a host key (``[addr]:port`` unless the port is 22)."""
-    kind, blob = host_key_pub.read_text().split()[:2]
-    name = address if port == 22 else f"[{address}]:{port}"
-    return f"{name} {kind} {blob}\n"
 
 
 def sshd_available() -> str | None:
@@ -96,7 +47,6 @@ class SshdServer:
 
     def __init__(self, directory: str | Path, address: str, port: int, control_path: str, *,
                  python: str = sys.executable) -> None:
-        from wiros.sim.router import require_loopback
         self.dir = Path(directory)
         self.address = require_loopback(address, "sshd listen address")
         self.port = int(port)
@@ -108,6 +58,7 @@ class SshdServer:
         self.log = self.dir / "sshd.log"
 
     def info(self) -> dict:
+        """How a client connects: host, port, user, client key and known_hosts paths."""
         return {"host": self.address, "port": self.port, "user": "root", "key_path": str(self.keys.client_key),
                 "known_hosts": str(self.keys.known_hosts), "password": None}
 
@@ -148,6 +99,7 @@ class SshdServer:
         ]))
 
     def start(self) -> None:
+        """Start sshd and wait (bounded) until it greets; raises :class:`SshdUnavailable`."""
         if self.proc is not None and self.proc.poll() is None:
             return
         reason = sshd_available()
