@@ -146,7 +146,7 @@ def main() -> None:
             f"{a['ms'] / a_b['ms']:.1f}x | {b['ms']:.3f} | {b_b['ms']:.3f} | {b['ms'] / b_b['ms']:.1f}x | "
             f"{BATCH_TARGET_MS.get(name, '–')} | {a_b['ms_single']:.2f} / {b_b['ms_single']:.2f} | "
             f"{max(a_b['d_aoa_deg'], b_b['d_aoa_deg']):.1e} | {max(a_b['d_sigma'], b_b['d_sigma']):.1e} |")
-    lines += ["", "σ model (wiros/bearing/algorithms/base.py `calibrated_sigma`): σ² = CRB(SNR, streams x frames, all "
+    lines += ["", "σ model (wiros/bearing/algorithms/sigma.py `calibrated_sigma`): σ² = CRB(SNR, streams x frames, all "
               "subcarriers) + (κ·w)²·ε + floor² + Δθ²·P(competing peak wins); SNR from second differences across "
               "subcarriers (multipath-free), w = peak width from the log-power curvature, ε = energy the chosen path "
               "leaves unexplained beyond noise; κ/floor fitted per estimator on scenes A, B and a third (seed 11, "

@@ -15,7 +15,7 @@ from wiros.bearing import (ALGORITHMS, Bearing, BearingPipeline, CalibrationStor
                            make_estimator, preprocess)
 from wiros.bearing.algorithms import REGISTRY, BearingEstimator
 from wiros.bearing.algorithms import batch as batch_mod
-from wiros.bearing.algorithms.base import angle_steering, delay_steering
+from wiros.bearing.algorithms.spectrum import angle_steering, delay_steering
 from wiros.bearing.errors import BearingError
 from wiros.sim.engine import Simulator
 from wiros.sim.scene import Scene

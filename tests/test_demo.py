@@ -153,7 +153,7 @@ def test_acceptance_checks_follow_the_issue_thresholds():
     from wiros.demo.report import acceptance_checks
 
     def verdicts(**summary):
-        return {name: verdict for name, _, _, verdict in acceptance_checks({"summary": summary})}
+        return {name: verdict for name, _, _, verdict in acceptance_checks(summary)}
 
     aoa, gain, ap, dev, loc, rel, drops = ("median AoA error, live bearing nodes (deg)",
                                            "odometry / SLAM ATE before the kidnap, optimised path (x)",

@@ -2,22 +2,23 @@
 
 from __future__ import annotations
 
-import base64
-import html
-import io
 import math
+from pathlib import Path
 
 import numpy as np
 
 from iot_mapping.mapper import Device
+from wiros.htmlpage import heading, img, png_bytes, png_data_uri, pyplot, table, write_page
+
+# the look of the former <table border=1>
+CSS = "table{border:1px outset grey}td,th{border:1px inset grey;padding:1px}"
 
 
 def render_png(poses: np.ndarray, devices: list[Device], truth: dict[str, tuple[float, float]] | None = None,
                walls: list[tuple[tuple[float, float], tuple[float, float]]] | None = None) -> bytes:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The device map as PNG bytes: walls, the robot's path, each resolved device with its 2-sigma ellipse, and
+    the true positions (``truth``: MAC -> (x, y)) as crosses."""
+    plt = pyplot()
     from matplotlib.patches import Ellipse
 
     fig, ax = plt.subplots(figsize=(8, 5), dpi=100)
@@ -40,20 +41,15 @@ def render_png(poses: np.ndarray, devices: list[Device], truth: dict[str, tuple[
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title("devices (2-sigma ellipses); truth x")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+    return png_bytes(fig, bbox_inches="tight")
 
 
-def write_report(path, poses: np.ndarray, devices: list[Device], truth=None, walls=None) -> None:
-    png = base64.b64encode(render_png(poses, devices, truth, walls)).decode()
-    rows = "".join(
-        f"<tr><td>{html.escape(d.mac)}</td><td>{d.x:.2f}</td><td>{d.y:.2f}</td><td>{d.sigma_x:.2f}</td>"
-        f"<td>{d.sigma_y:.2f}</td><td>{d.n_bearings}</td><td>{d.status}</td></tr>" for d in devices)
-    doc = (f"<!doctype html><html><head><meta charset='utf-8'><title>wiros iot map</title></head><body>"
-           f"<h1>IoT device map</h1><img alt='map' src='data:image/png;base64,{png}'>"
-           f"<table border='1'><tr><th>mac</th><th>x</th><th>y</th><th>sigma_x</th><th>sigma_y</th>"
-           f"<th>n_bearings</th><th>status</th></tr>{rows}</table></body></html>")
-    with open(path, "w") as fh:
-        fh.write(doc)
+def write_report(path: str | Path, poses: np.ndarray, devices: list[Device],
+                 truth: dict[str, tuple[float, float]] | None = None,
+                 walls: list[tuple[tuple[float, float], tuple[float, float]]] | None = None) -> None:
+    """Write the HTML report: the map of :func:`render_png` embedded, then one table row per device."""
+    rows = [(d.mac, f"{d.x:.2f}", f"{d.y:.2f}", f"{d.sigma_x:.2f}", f"{d.sigma_y:.2f}", d.n_bearings, d.status)
+            for d in devices]
+    write_page(path, "wiros iot map", [
+        heading("IoT device map", 1), img(png_data_uri(render_png(poses, devices, truth, walls)), alt="map"),
+        table(rows, header=("mac", "x", "y", "sigma_x", "sigma_y", "n_bearings", "status"))], CSS)

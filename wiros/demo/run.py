@@ -80,11 +80,11 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
     report = write_report(analysis, out_dir)
     print_summary(analysis)
     print(f"wiros demo: report {report}" + (f"; leftover processes {left}" if left else "; no process left behind"))
-    summary = dict(analysis["summary"], acceptance=[dict(zip(("criterion", "accepted", "this_run", "verdict"), row))
-                                                    for row in analysis["acceptance"]],
-                   fail_reasons=analysis["fail_reasons"])
+    summary = dict(analysis.summary, acceptance=[dict(zip(("criterion", "accepted", "this_run", "verdict"), row))
+                                                 for row in analysis.acceptance],
+                   fail_reasons=analysis.fail_reasons)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-    return DemoResult(out_dir, report, analysis["summary"], left, failure)
+    return DemoResult(out_dir, report, analysis.summary, left, failure)
 
 
 def _dump_recording(r, run_dir: Path) -> None:

@@ -3,7 +3,6 @@ a section without data gets no figure."""
 
 from __future__ import annotations
 
-import html
 from pathlib import Path
 
 import numpy as np
@@ -11,22 +10,8 @@ import numpy as np
 from wiros.aps import read_aps_yaml
 from wiros.arrays import ArrayGeometry
 from wiros.errors import InputFileError
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, path: Path) -> str:
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    _plt().close(fig)
-    return path.name
+from wiros.htmlpage import (TABLE_CSS, Html, bullet_list, heading, img, paragraph, pyplot, save_png, section, table,
+                            write_page)
 
 
 def _cdf(ax, err: np.ndarray, label: str, **kw) -> None:
@@ -47,7 +32,7 @@ def load_aps(path: Path, report) -> list[dict] | None:
 
 
 def stability_figures(out: Path, i: int, r: dict) -> list[str]:
-    plt = _plt()
+    plt = pyplot()
     s = r["_series"]
     hours = (s.t_s[-1] - s.t_s[0]) >= 2 * 3600
     scale, unit = (3600.0, "h") if hours else (60.0, "min")
@@ -73,7 +58,7 @@ def stability_figures(out: Path, i: int, r: dict) -> list[str]:
                  f"bins {s.bin_s:g} s")
     ax.grid(True)
     ax.legend(fontsize=8)
-    names = [_save(fig, out / f"stability_{i}_phase.png")]
+    names = [save_png(fig, out / f"stability_{i}_phase.png")]
     fig, ax = plt.subplots(figsize=(8, 4))
     mag = s.magnitude_db
     extent = [t[0], t[-1] if t[-1] > t[0] else t[0] + 1e-3, s.subcarriers[0], s.subcarriers[-1]]
@@ -82,12 +67,12 @@ def stability_figures(out: Path, i: int, r: dict) -> list[str]:
     ax.set_xlabel(f"time [{unit}]")
     ax.set_ylabel("subcarrier")
     ax.set_title(f"magnitude, chain {s.ref_chain}")
-    names.append(_save(fig, out / f"stability_{i}_spectrogram.png"))
+    names.append(save_png(fig, out / f"stability_{i}_spectrogram.png"))
     return names
 
 
 def calibration_figures(out: Path, cal: dict) -> list[str]:
-    plt = _plt()
+    plt = pyplot()
     names = []
     chans = cal["per_channel"]
     fig, axes = plt.subplots(1, len(chans), figsize=(4.2 * len(chans), 3.8), squeeze=False)
@@ -97,7 +82,7 @@ def calibration_figures(out: Path, cal: dict) -> list[str]:
         _cdf(ax, d["_err"]["stale"], "calibration of another reset", color="tab:orange", ls=":")
         ax.set_title(f"channel {ch} MHz")
         ax.set_xlabel("|AoA error| [deg]"), ax.set_ylabel("CDF"), ax.grid(True), ax.legend(fontsize=7)
-    names.append(_save(fig, out / "calibration_per_channel.png"))
+    names.append(save_png(fig, out / "calibration_per_channel.png"))
     resets = cal["per_reset"]
     fig, axes = plt.subplots(1, len(resets), figsize=(4.2 * len(resets), 3.8), squeeze=False)
     for ax, (reset, _) in zip(axes[0], resets.items()):
@@ -107,12 +92,12 @@ def calibration_figures(out: Path, cal: dict) -> list[str]:
             _cdf(ax, r["_err"]["calibrated"], f"{r['chan']}/{r['bw_mhz']} cal", color=color)
         ax.set_title(f"reset {reset}")
         ax.set_xlabel("|AoA error| [deg]"), ax.set_ylabel("CDF"), ax.grid(True), ax.legend(fontsize=6)
-    names.append(_save(fig, out / "calibration_per_reset.png"))
+    names.append(save_png(fig, out / "calibration_per_reset.png"))
     return names
 
 
 def accuracy_figures(out: Path, acc: dict) -> list[str]:
-    plt = _plt()
+    plt = pyplot()
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [2, 1]})
     for name, err in acc["_err"].items():
         _cdf(ax, err, name)
@@ -121,11 +106,11 @@ def accuracy_figures(out: Path, acc: dict) -> list[str]:
     algos = [a for a, v in acc["algorithms"].items() if v["ms_per_packet"] is not None]
     bx.barh(algos, [acc["algorithms"][a]["ms_per_packet"] for a in algos], color="tab:blue")
     bx.set_xlabel("CPU ms / packet"), bx.grid(True, axis="x")
-    return [_save(fig, out / "accuracy.png")]
+    return [save_png(fig, out / "accuracy.png")]
 
 
 def switching_figures(out: Path, i: int, sw: dict, aps: list[dict] | None) -> list[str]:
-    plt = _plt()
+    plt = pyplot()
     macs = sorted({s["locked_mac"] for s in sw["segments"]})
     colour = {m: f"C{j % 10}" for j, m in enumerate(macs)}
     names = []
@@ -159,7 +144,7 @@ def switching_figures(out: Path, i: int, sw: dict, aps: list[dict] | None) -> li
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.grid(True), ax.legend(fontsize=7, loc="best")
         ax.set_title(f"{Path(sw['file']).name}: path by locked AP; x = switch (downtime), grey = no CSI")
-        names.append(_save(fig, out / f"switching_{i}_path.png"))
+        names.append(save_png(fig, out / f"switching_{i}_path.png"))
     fig, ax = plt.subplots(figsize=(10, 3))
     t0 = sw["segments"][0]["t_first"]
     chans = sorted({s["chan"] for s in sw["segments"]})
@@ -171,7 +156,7 @@ def switching_figures(out: Path, i: int, sw: dict, aps: list[dict] | None) -> li
     ax.set_yticks(range(len(chans)), [str(c) for c in chans])
     ax.set_xlabel("time [s]"), ax.set_ylabel("centre channel"), ax.grid(True, axis="x")
     ax.set_title(f"{sw['n_switches']} switches, median downtime {sw['median_downtime_s'] * 1e3:.0f} ms")
-    names.append(_save(fig, out / f"switching_{i}_timeline.png"))
+    names.append(save_png(fig, out / f"switching_{i}_timeline.png"))
     return names
 
 
@@ -200,6 +185,8 @@ _TITLES = {"stability": "1. Measurement stability (static pair)",
            "calibration": "2. Calibration efficacy (per channel and per reset)",
            "accuracy": "3. Bearing accuracy per algorithm",
            "switching": "4. Channel switching along a drive"}
+CSS = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}img{max-width:100%;display:block;margin:1em 0}"
+       + TABLE_CSS + "td,th{font-size:90%}.warn{color:#a40}.note{color:#555}")
 
 
 def _fmt(v) -> str:
@@ -207,13 +194,12 @@ def _fmt(v) -> str:
         return "–"
     if isinstance(v, float):
         return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
-    return html.escape(str(v))
+    return str(v)
 
 
 def _table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
-    head = "".join(f"<th>{html.escape(t)}</th>" for _, t in cols)
-    body = "".join("<tr>" + "".join(f"<td>{_fmt(_dig(r, k))}</td>" for k, _ in cols) + "</tr>" for r in rows)
-    return f"<table><tr>{head}</tr>{body}</table>"
+    """A table of ``rows``: one column per (dotted key, title) of ``cols``."""
+    return table([[_fmt(_dig(r, k)) for k, _ in cols] for r in rows], header=[t for _, t in cols])
 
 
 def _dig(d: dict, key: str):
@@ -224,20 +210,20 @@ def _dig(d: dict, key: str):
     return d
 
 
-def _section_body(name: str, summary: dict) -> str:
+def _section_body(name: str, summary: dict) -> list[str]:
     data = summary[name]
     parts = []
     if name == "stability":
         for r in data:
-            parts.append(f"<h3>{html.escape(r['file'])}: {r['txmac']} &rarr; {r['rx_id']}, {r['chan']}/{r['bw_mhz']} "
-                         f"MHz, {r['n_frames']} frames over {r['duration_s'] / 60:.1f} min</h3>")
+            parts.append(heading(f"{r['file']}: {r['txmac']} → {r['rx_id']}, {r['chan']}/{r['bw_mhz']} MHz, "
+                                 f"{r['n_frames']} frames over {r['duration_s'] / 60:.1f} min", 3))
             parts.append(_table(r["chains"], [("chain", "chain"), ("drift_deg_per_hour", "drift [deg/h]"),
                                               ("jitter_deg", "jitter [deg]"), ("wander_deg", "bin-mean wander [deg]"),
                                               ("n_frames", "frames")]))
-            parts += [f'<img src="{f}">' for f in r["figures"]]
+            parts += [img(f) for f in r["figures"]]
     elif name == "calibration":
-        parts.append(f"<p>Estimator {html.escape(data['estimator'])}; calibrations computed from calibration runs: "
-                     f"{html.escape(', '.join(data['computed_calibrations']) or 'none')}.</p>")
+        parts.append(paragraph(f"Estimator {data['estimator']}; calibrations computed from calibration runs: "
+                               f"{', '.join(data['computed_calibrations']) or 'none'}."))
         parts.append(_table(data["per_run"], [("file", "test run"), ("reset", "reset"), ("chan", "chan"),
                                               ("bw_mhz", "bw"), ("calibration_source", "calibration"),
                                               ("uncalibrated.median_deg", "uncal median"),
@@ -245,44 +231,39 @@ def _section_body(name: str, summary: dict) -> str:
                                               ("calibrated.p90_deg", "cal p90"),
                                               ("stale_calibration.median_deg", "other-reset cal median"),
                                               ("calibrated.n", "n")]))
-        parts += [f'<img src="{f}">' for f in data["figures"]]
+        parts += [img(f) for f in data["figures"]]
     elif name == "accuracy":
         rows = [{"algorithm": a, **v} for a, v in data["algorithms"].items()]
         parts.append(_table(rows, [("algorithm", "algorithm"), ("median_deg", "median [deg]"), ("p90_deg", "p90 [deg]"),
                                    ("ms_per_packet", "CPU ms/packet"), ("n", "n")]))
-        parts += [f'<img src="{f}">' for f in data["figures"]]
+        parts += [img(f) for f in data["figures"]]
     elif name == "switching":
         for sw in data:
-            parts.append(f"<h3>{html.escape(sw['file'])}: {sw['n_switches']} switches, median downtime "
-                         f"{sw['median_downtime_s'] * 1e3:.0f} ms (max {sw['max_downtime_s'] * 1e3:.0f} ms)</h3>")
+            parts.append(heading(f"{sw['file']}: {sw['n_switches']} switches, median downtime "
+                                 f"{sw['median_downtime_s'] * 1e3:.0f} ms (max {sw['max_downtime_s'] * 1e3:.0f} ms)",
+                                 3))
             parts.append(_table(sw["switches"], [("from_chan", "from"), ("to_chan", "to"), ("from_mac", "from AP"),
                                                  ("to_mac", "to AP"), ("t_last_old", "last old [s]"),
                                                  ("t_first_new", "first new [s]"), ("downtime_s", "downtime [s]")]))
-            parts += [f'<img src="{f}">' for f in sw["figures"]]
-    return "\n".join(parts)
+            parts += [img(f) for f in sw["figures"]]
+    return parts
 
 
 def write_html(path: Path, summary: dict) -> None:
-    out = ["<!doctype html><html><head><meta charset='utf-8'><title>wiros verify</title><style>",
-           "body{font-family:sans-serif;max-width:1100px;margin:2em auto}img{max-width:100%;display:block;"
-           "margin:1em 0}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;"
-           "font-size:90%}.warn{color:#a40}.note{color:#555}</style></head><body>",
-           f"<h1>wiros verify</h1><p>Array {html.escape(summary['array'])}; inputs:</p>",
-           _table(summary["inputs"], [("file", "recording"), ("roles", "roles"), ("reset", "reset"),
-                                      ("frames", "frames"), ("damaged", "damage")])]
+    """Write ``report.html`` of a ``wiros verify`` summary (figures already rendered by :func:`render_all`)."""
+    body = [heading("wiros verify", 1), paragraph(f"Array {summary['array']}; inputs:"),
+            _table(summary["inputs"], [("file", "recording"), ("roles", "roles"), ("reset", "reset"),
+                                       ("frames", "frames"), ("damaged", "damage")])]
     if summary["warnings"]:
-        out.append("<h2>Warnings</h2><ul>" + "".join(f"<li class='warn'>{html.escape(w)}</li>"
-                                                     for w in summary["warnings"]) + "</ul>")
+        body.append(section("Warnings", [bullet_list(summary["warnings"], cls="warn")]))
     for name, title in _TITLES.items():
-        out.append(f"<h2>{title}</h2>")
-        notes = summary["notes"].get(name, [])
-        if not summary["sections"][name]:
-            out.append("<p class='note'><b>Not rendered.</b></p>")
-        out += [f"<p class='note'>{html.escape(n)}</p>" for n in notes]
-        if summary["sections"][name]:
-            out.append(_section_body(name, summary))
-    out.append("</body></html>")
-    Path(path).write_text("\n".join(out))
+        rendered = bool(summary["sections"][name])
+        parts = [] if rendered else [paragraph(Html("<b>Not rendered.</b>"), cls="note")]
+        parts += [paragraph(n, cls="note") for n in summary["notes"].get(name, [])]
+        if rendered:
+            parts += _section_body(name, summary)
+        body.append(section(title, parts))
+    write_page(path, "wiros verify", body, CSS)
 
 
 __all__ = ["load_aps", "render_all", "write_html"]

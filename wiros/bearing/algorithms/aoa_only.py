@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, SigmaParams, angle_steering, estimate_snr,
-                                           interp_grid, refine_peak_1d, register)
+from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
 from wiros.bearing.algorithms.batch import (AnglePlan, calibrated_sigma_batch, chunks, csi_power_and_snr,
                                             group_indices, refine_peak_batch)
+from wiros.bearing.algorithms.sigma import SigmaParams, estimate_snr
+from wiros.bearing.algorithms.spectrum import angle_steering, interp_grid, refine_peak_1d
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared
 from wiros.bearing.types import Profile

@@ -12,9 +12,10 @@ from __future__ import annotations
 import numpy as np
 
 from wiros.arrays import ArrayGeometry, rtac86u_ula
-from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, Grid, SigmaParams, angle_steering, aoa_sigma,
-                                           delay_steering, interp_grid, refine_peak_1d, register)
+from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
 from wiros.bearing.algorithms.fft import fft_vectors
+from wiros.bearing.algorithms.sigma import SigmaParams, aoa_sigma
+from wiros.bearing.algorithms.spectrum import Grid, angle_steering, delay_steering, interp_grid, refine_peak_1d
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared
 from wiros.convention import fold_to_front, wrap_angle

@@ -1,14 +1,14 @@
-"""The estimator base class, grids, cached steering matrices, peak picking and the uncertainty model.
+"""The estimator base class, its :class:`Estimate` and the name -> class registry.
 
 Every estimator consumes a *window* of :class:`~wiros.bearing.preprocess.Prepared` frames of one transmitter (oldest
-first, the last is the newest; single-frame estimators use only the last) and returns an :class:`Estimate`.
-Steering matrices are cached per (array positions, channel, bandwidth, grid).
+first, the last is the newest; single-frame estimators use only the last) and returns an :class:`Estimate`. The grid,
+steering and peak-picking math is in :mod:`wiros.bearing.algorithms.spectrum`, the uncertainty model in
+:mod:`wiros.bearing.algorithms.sigma`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Callable, ClassVar, Sequence
 
 import numpy as np
@@ -16,21 +16,13 @@ import numpy as np
 from wiros.arrays import ArrayGeometry
 from wiros.bearing.algorithms.batch import (AnglePlan, DelayPlan, Scan2D, calibrated_sigma_batch, chunks,
                                             csi_power_and_snr, group_indices, scan_2d_batch)
+from wiros.bearing.algorithms.sigma import SigmaParams, calibrated_sigma, estimate_snr
+from wiros.bearing.algorithms.spectrum import (Grid, angle_steering, delay_steering, pick_direct_path,
+                                               pick_direct_path_peaks)
 from wiros.bearing.errors import BadCsi, BearingError, UnknownAlgorithm
 from wiros.bearing.preprocess import Prepared
 from wiros.bearing.types import Profile
-from wiros.convention import SPEED_OF_LIGHT_M_S, fold_to_front, wrap_angle
-
-SIGMA_FLOOR_RAD = np.deg2rad(0.1)  # residual model error
-
-
-@dataclass(frozen=True)
-class SigmaParams:
-    """Uncertainty model constants (see :func:`calibrated_sigma`): multipath-bias gain ``kappa`` and a floor."""
-
-    kappa: float = 1.0
-    floor_rad: float = float(SIGMA_FLOOR_RAD)
-    ambiguity_rel_std: float = 0.05
+from wiros.convention import fold_to_front, wrap_angle
 
 
 @dataclass
@@ -44,258 +36,6 @@ class Estimate:
     profile: Profile | None = None
     range_m: float | None = None      # relative path length of the chosen (direct) path, 2-D estimators only
     n_paths: int | None = None
-
-
-@dataclass(frozen=True)
-class Grid:
-    """Search grid: AoA ``theta_rad`` (n_theta,) and relative path length ``range_m`` (n_range,)."""
-
-    theta_rad: np.ndarray
-    range_m: np.ndarray
-
-    @classmethod
-    def for_array(cls, array: ArrayGeometry, n_theta: int = 181, range_min_m: float = -20.0,
-                  range_max_m: float = 60.0, n_range: int = 100,
-                  theta_min_rad: float | None = None, theta_max_rad: float | None = None) -> "Grid":
-        """A y-axis linear array searches only its front half-plane [−π/2, π/2]; other arrays search [−π, π)."""
-        if theta_min_rad is None or theta_max_rad is None:
-            if array.is_y_axis_linear:
-                theta = np.linspace(-np.pi / 2, np.pi / 2, n_theta)
-            else:
-                theta = np.linspace(-np.pi, np.pi, n_theta, endpoint=False)
-        else:
-            theta = np.linspace(theta_min_rad, theta_max_rad, n_theta)
-        return cls(theta, np.linspace(range_min_m, range_max_m, n_range))
-
-    @property
-    def periodic(self) -> bool:
-        step = self.theta_rad[1] - self.theta_rad[0]
-        return bool(abs(self.theta_rad[-1] + step - self.theta_rad[0] - 2 * np.pi) < 1e-9)
-
-
-@lru_cache(maxsize=64)
-def _steer_cached(pos_bytes: bytes, n_ant: int, theta_bytes: bytes, freq_c: float) -> np.ndarray:
-    pos = np.frombuffer(pos_bytes).reshape(n_ant, 2)
-    theta = np.frombuffer(theta_bytes)
-    k = 2.0 * np.pi * freq_c / SPEED_OF_LIGHT_M_S
-    return np.exp(1j * k * (np.stack([np.cos(theta), np.sin(theta)], 1) @ pos.T))     # (n_theta, M)
-
-
-def angle_steering(positions_m: np.ndarray, theta_rad: np.ndarray, freq_hz: float) -> np.ndarray:
-    """Narrowband steering ``A[i, m] = exp(+j 2π f/c r_m·u(θ_i))`` at one frequency (cached)."""
-    pos = np.ascontiguousarray(positions_m, dtype=float)
-    th = np.ascontiguousarray(theta_rad, dtype=float)
-    return _steer_cached(pos.tobytes(), pos.shape[0], th.tobytes(), float(freq_hz))
-
-
-@lru_cache(maxsize=64)
-def _delay_cached(f_bytes: bytes, r_bytes: bytes) -> np.ndarray:
-    f = np.frombuffer(f_bytes)
-    r = np.frombuffer(r_bytes)
-    return np.exp(-2j * np.pi * np.outer(f, r) / SPEED_OF_LIGHT_M_S)                  # (K, n_range)
-
-
-def delay_steering(baseband_hz: np.ndarray, range_m: np.ndarray) -> np.ndarray:
-    """``T[k, j] = exp(−j 2π f_k d_j / c)``: the delay signature of relative path length d_j (cached)."""
-    return _delay_cached(np.ascontiguousarray(baseband_hz, float).tobytes(),
-                         np.ascontiguousarray(range_m, float).tobytes())
-
-
-def wideband_steering(positions_m: np.ndarray, theta_rad: np.ndarray, freqs_hz: np.ndarray) -> np.ndarray:
-    """Per-subcarrier steering ``(n_theta, K, M)`` (used where the array aperture across the band matters)."""
-    from wiros.convention import steering_vector
-    return steering_vector(positions_m, theta_rad, freqs_hz)
-
-
-def parabolic_offset(y_minus: float, y0: float, y_plus: float) -> float:
-    """Vertex offset in grid steps (−0.5..0.5) of a parabola through three samples around a maximum."""
-    den = y_minus - 2.0 * y0 + y_plus
-    if den >= 0 or not np.isfinite(den):
-        return 0.0
-    return float(np.clip(0.5 * (y_minus - y_plus) / den, -0.5, 0.5))
-
-
-def refine_peak_1d(p: np.ndarray, i: int, periodic: bool) -> float:
-    """Sub-grid position of the maximum near index i (parabolic on the log power)."""
-    n = p.size
-    if periodic:
-        lo, hi = p[(i - 1) % n], p[(i + 1) % n]
-    else:
-        if i == 0 or i == n - 1:
-            return float(i)
-        lo, hi = p[i - 1], p[i + 1]
-    eps = 1e-300
-    return i + parabolic_offset(np.log(lo + eps), np.log(p[i] + eps), np.log(hi + eps))
-
-
-def interp_grid(grid: np.ndarray, x: float) -> float:
-    step = grid[1] - grid[0]
-    return float(grid[0] + step * x)
-
-
-def pick_direct_path(power: np.ndarray, grid: Grid, rel_threshold: float = 0.5) -> tuple[float, float, int, int]:
-    """The direct path of a 2-D (θ, d) profile: the *earliest* range whose peak is at least ``rel_threshold`` of
-    the global maximum and a local maximum in range; then the best θ at that range, both refined sub-grid.
-    Returns (theta_rad, range_m, i_theta, j_range)."""
-    range_profile = power.max(axis=0)
-    top = range_profile.max()
-    n = range_profile.size
-    j_best = int(np.argmax(range_profile))
-    for j in range(n):
-        if range_profile[j] >= rel_threshold * top and (j == n - 1 or range_profile[j] >= range_profile[j + 1]) \
-                and (j == 0 or range_profile[j] >= range_profile[j - 1]):
-            j_best = j
-            break
-    i_best = int(np.argmax(power[:, j_best]))
-    ti = refine_peak_1d(power[:, j_best], i_best, grid.periodic)
-    rj = refine_peak_1d(power[i_best, :], j_best, False)
-    return interp_grid(grid.theta_rad, ti), interp_grid(grid.range_m, rj), i_best, j_best
-
-
-def local_maxima_2d(power: np.ndarray, periodic_theta: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (i_theta, j_range) of strict-enough 2-D local maxima (>= all 8 neighbours), excluding the first and
-    last range bins (a peak there is the grid edge, not a path) and, for a non-periodic θ grid, the θ edges."""
-    if periodic_theta:      # np.pad takes constant_values only with mode="constant"
-        pad = np.pad(power, ((1, 1), (1, 1)), mode="wrap")
-        pad[:, 0] = pad[:, -1] = -np.inf
-    else:
-        pad = np.pad(power, ((1, 1), (1, 1)), mode="constant", constant_values=-np.inf)
-    n_t, n_r = power.shape
-    is_max = np.ones(power.shape, bool)
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            if di or dj:
-                is_max &= power >= pad[1 + di:1 + di + n_t, 1 + dj:1 + dj + n_r]
-    is_max[:, 0] = is_max[:, -1] = False
-    if not periodic_theta:
-        is_max[0, :] = is_max[-1, :] = False
-    return np.nonzero(is_max)
-
-
-def pick_direct_path_peaks(power: np.ndarray, strength: np.ndarray, grid: Grid, rel_threshold: float = 0.5,
-                           max_peaks: int = 8) -> tuple[float, float, int, int]:
-    """Direct path of a *pseudo-spectrum* (MUSIC/SpotFi): among its ``max_peaks`` highest local maxima, those whose
-    ``strength`` (a beamformer power on the same grid, which spurious subspace peaks lack) is at least
-    ``rel_threshold`` of the strongest candidate; the earliest in range wins. Falls back to the global maximum."""
-    ii, jj = local_maxima_2d(power, grid.periodic)
-    if ii.size == 0:
-        i_best, j_best = np.unravel_index(int(np.argmax(power)), power.shape)
-    else:
-        top = np.argsort(power[ii, jj])[::-1][:max_peaks]
-        ii, jj = ii[top], jj[top]
-        s = strength[ii, jj]
-        ok = s >= rel_threshold * s.max()
-        k = np.flatnonzero(ok)[int(np.argmin(jj[ok]))]
-        i_best, j_best = int(ii[k]), int(jj[k])
-    ti = refine_peak_1d(power[:, j_best], int(i_best), grid.periodic)
-    rj = refine_peak_1d(power[i_best, :], int(j_best), False)
-    return interp_grid(grid.theta_rad, ti), interp_grid(grid.range_m, rj), int(i_best), int(j_best)
-
-
-def aoa_sigma(positions_m: np.ndarray, theta_rad: float, freq_hz: float, snr: float, n_eff: float) -> float:
-    """CRB-like 1-sigma AoA (rad) of one path at per-element SNR ``snr`` with ``n_eff`` independent snapshots:
-    ``var = 1 / (2 · snr · n_eff · Σ_m (k · ∂(r_m·u)/∂θ − mean)²)``, plus a floor for residual model error."""
-    k = 2.0 * np.pi * freq_hz / SPEED_OF_LIGHT_M_S
-    d = np.asarray(positions_m) @ np.array([-np.sin(theta_rad), np.cos(theta_rad)]) * k
-    spread = float(np.sum((d - d.mean()) ** 2))
-    if spread <= 0 or snr <= 0 or n_eff <= 0:
-        return float(np.pi)
-    var = 1.0 / (2.0 * snr * n_eff * spread)
-    return float(min(np.pi, np.sqrt(var + SIGMA_FLOOR_RAD ** 2)))
-
-
-def peak_width_rad(cut: np.ndarray, i: int, step_rad: float, periodic: bool) -> float:
-    """Gaussian-equivalent width of the peak at index i of a power cut: ``(−d² ln P/dθ²)^(-1/2)`` (rad)."""
-    n = cut.size
-    if periodic:
-        lo, hi = cut[(i - 1) % n], cut[(i + 1) % n]
-    else:
-        i = min(max(i, 1), n - 2)
-        lo, hi = cut[i - 1], cut[i + 1]
-    eps = 1e-300
-    d2 = (np.log(lo + eps) - 2 * np.log(cut[i] + eps) + np.log(hi + eps)) / step_rad ** 2
-    if not np.isfinite(d2) or d2 >= 0:
-        return float(np.pi)
-    return float(min(np.pi, 1.0 / np.sqrt(-d2)))
-
-
-def ambiguity_var(cut: np.ndarray, i: int, grid: Grid, rel_std: float) -> float:
-    """Variance added by a competing peak of the cut (grating lobe at a ULA's end-fire, a comparable reflection):
-    ``Δθ² · P(competitor wins)`` with ``P = Q((1 − ρ) / rel_std)``, ρ = competitor / chosen peak power, Δθ their
-    separation and ``rel_std`` the relative uncertainty of a peak's power (noise + model error)."""
-    from math import erfc, sqrt
-
-    n = cut.size
-    left = np.roll(cut, 1) if grid.periodic else np.concatenate([[-np.inf], cut[:-1]])
-    right = np.roll(cut, -1) if grid.periodic else np.concatenate([cut[1:], [-np.inf]])
-    peaks = np.flatnonzero((cut >= left) & (cut > right))
-    i = min(max(i, 0), n - 1)
-    peaks = peaks[np.abs(peaks - i) > 1]
-    if peaks.size == 0 or cut[i] <= 0 or rel_std <= 0:
-        return 0.0
-    k = peaks[int(np.argmax(cut[peaks]))]
-    rho = min(1.0, float(cut[k] / cut[i]))
-    p_win = 0.5 * erfc((1.0 - rho) / (rel_std * sqrt(2.0)))
-    dtheta = float(abs(wrap_angle(grid.theta_rad[k] - grid.theta_rad[i])))
-    return dtheta ** 2 * p_win
-
-
-def calibrated_sigma(positions_m: np.ndarray, theta_rad: float, freqs_hz: np.ndarray, snr: float,
-                     n_snapshots: float, grid: Grid, cut: np.ndarray | None, i_peak: int | None,
-                     params: SigmaParams, fit_fraction: float | None = None) -> float:
-    """Per-bearing 1-sigma AoA (rad): ``σ² = CRB + (κ · w)² · ε + floor²``.
-
-    - CRB: the single-path bound of :mod:`wiros.sim.crb` (all subcarriers, ``n_snapshots`` = frames x streams,
-      per-element ``snr``): the noise part, reached in clean line of sight.
-    - ``w``: the peak's width from the curvature of the log-power cut at the chosen peak (:func:`peak_width_rad`).
-    - ``ε``: the part of the energy the single chosen path does *not* explain beyond noise,
-      ``max(0, 1 − fit_fraction − 1/(1+snr))``: multipath biases a peak by a fraction of its width that grows with
-      the unexplained energy. ``κ`` and the floor are fitted per estimator on simulated multipath scenes
-      (bench/bench_bearing.py, std(err/σ) in RESULTS.md);
-    - plus :func:`ambiguity_var` for a competing peak of the same cut."""
-    f = np.asarray(freqs_hz, float).ravel()
-    d = np.asarray(positions_m) @ np.array([-np.sin(theta_rad), np.cos(theta_rad)])
-    spread = float(np.sum((d - d.mean()) ** 2))
-    w2 = float(np.sum((2.0 * np.pi * f / SPEED_OF_LIGHT_M_S) ** 2))
-    if spread <= 0 or not np.isfinite(snr) or snr <= 0 or n_snapshots <= 0:
-        return float(np.pi)
-    var = 1.0 / (2.0 * snr * n_snapshots * w2 * spread)
-    if cut is not None and i_peak is not None and fit_fraction is not None and np.isfinite(fit_fraction):
-        width = peak_width_rad(np.asarray(cut, float), int(i_peak), float(grid.theta_rad[1] - grid.theta_rad[0]),
-                               grid.periodic)
-        eps = max(0.0, 1.0 - float(fit_fraction) - 1.0 / (1.0 + snr))
-        var += (params.kappa * width) ** 2 * eps
-    if cut is not None and i_peak is not None:
-        # relative std of a peak's power: model error, plus noise after the array/band/snapshot gain
-        rel_std = float(np.hypot(params.ambiguity_rel_std, np.sqrt(2.0 / max(snr * n_snapshots * f.size * d.size,
-                                                                            1e-12))))
-        var += ambiguity_var(np.asarray(cut, float), int(i_peak), grid, rel_std)
-    return float(min(np.pi, np.sqrt(var + params.floor_rad ** 2)))
-
-
-def estimate_snr(csi: np.ndarray, baseband_hz: np.ndarray) -> float:
-    """Per-element SNR from the CSI itself, unaffected by multipath: the noise power is the mean squared second
-    difference along consecutive subcarriers divided by 6 (a channel with a delay spread of tens of ns is nearly
-    linear over 3 subcarriers; white noise has E|n₋ − 2n₀ + n₊|² = 6σ²)."""
-    k = np.round(np.asarray(baseband_hz) / 312_500.0).astype(int)
-    mid = np.flatnonzero((k[1:-1] - k[:-2] == 1) & (k[2:] - k[1:-1] == 1)) + 1
-    if mid.size == 0:
-        return spatial_snr(csi)
-    d2 = csi[mid - 1] - 2.0 * csi[mid] + csi[mid + 1]
-    noise = float(np.mean(np.abs(d2) ** 2)) / 6.0
-    total = float(np.mean(np.abs(csi) ** 2))
-    if noise <= 0:
-        return 1e6
-    return float(min(max(total - noise, 0.0) / noise, 1e6))
-
-
-def spatial_snr(csi: np.ndarray) -> float:
-    """Ratio of the dominant eigenvalue of the spatial covariance to the mean of the others (per element)."""
-    x = csi.transpose(1, 0, 2).reshape(csi.shape[1], -1)
-    w = np.linalg.eigvalsh(x @ x.conj().T)[::-1].real
-    m = w.size
-    rest = max(float(w[1:].mean()) if m > 1 else 0.0, 1e-12 * float(w[0]) + 1e-300)
-    return max(float(w[0] - rest) / (m * rest), 0.0)
 
 
 MIN_VECTORISED = 3      # estimate_batch loops the per-window path below this many windows (measured: the vectorised
@@ -601,17 +341,5 @@ def make_estimator(name: str, array: ArrayGeometry, **kwargs) -> BearingEstimato
     return get_estimator(name)(array, **kwargs)
 
 
-def mdl_order(eigvals_desc: np.ndarray, n_snapshots: int, max_order: int | None = None) -> int:
-    """Number of signals by the MDL criterion (Wax & Kailath) from eigenvalues sorted in descending order."""
-    lam = np.maximum(np.asarray(eigvals_desc, float), 1e-300)
-    p = lam.size
-    max_order = p - 1 if max_order is None else min(max_order, p - 1)
-    best, best_k = np.inf, 1
-    for k in range(0, max_order + 1):
-        tail = lam[k:]
-        geo = np.exp(np.mean(np.log(tail)))
-        ari = np.mean(tail)
-        mdl = -n_snapshots * (p - k) * np.log(geo / ari) + 0.5 * k * (2 * p - k) * np.log(n_snapshots)
-        if mdl < best:
-            best, best_k = mdl, k
-    return max(1, best_k)
+__all__ = ["MIN_VECTORISED", "REGISTRY", "BearingEstimator", "Estimate", "Grid", "MakeVectors", "get_estimator",
+           "make_estimator", "register"]

@@ -246,7 +246,7 @@ def screen_range_profiles(delay: DelayPlan, angle: AnglePlan, vectors: np.ndarra
 
 
 def first_strong_peak(rp: np.ndarray, rel_threshold: float, tol_rel: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """The direct-path range bin of :func:`~wiros.bearing.algorithms.base.pick_direct_path` for each row of the
+    """The direct-path range bin of :func:`~wiros.bearing.algorithms.spectrum.pick_direct_path` for each row of the
     range profiles ``rp`` (F, n_range): the first bin at least ``rel_threshold`` of the row's maximum and a local
     maximum (else the maximum). Returns (j, certain): ``certain`` is False where a comparison that decided ``j``
     was within ``tol_rel`` x the row maximum (``rp`` computed in lower precision might then choose otherwise)."""
@@ -302,7 +302,7 @@ SCREEN_TOL = 1e-4   # relative margin under which a float32 screening decision i
 
 def scan_2d_batch(delay: DelayPlan, angle: AnglePlan, vectors: np.ndarray, theta_rad: np.ndarray,
                   range_m: np.ndarray, periodic: bool, rel_threshold: float, full_power: bool = False) -> Scan2D:
-    """Batched :func:`~wiros.bearing.algorithms.base.pick_direct_path` on the 2-D matched-filter profiles of
+    """Batched :func:`~wiros.bearing.algorithms.spectrum.pick_direct_path` on the 2-D matched-filter profiles of
     ``vectors`` (F, K, M, C).
 
     ``full_power``: the float64 profiles of :func:`profile_2d_batch` (kept in the result). Otherwise the profile is
@@ -342,7 +342,7 @@ def scan_2d_batch(delay: DelayPlan, angle: AnglePlan, vectors: np.ndarray, theta
 
 def parabolic_batch(lo: np.ndarray, mid: np.ndarray, hi: np.ndarray, edge: np.ndarray) -> np.ndarray:
     """Vertex offsets (grid steps) of the log-power parabolas through (lo, mid, hi), as
-    :func:`~wiros.bearing.algorithms.base.refine_peak_1d` (0 at an edge or without a maximum)."""
+    :func:`~wiros.bearing.algorithms.spectrum.refine_peak_1d` (0 at an edge or without a maximum)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         y_lo, y0, y_hi = np.log(lo + _EPS), np.log(mid + _EPS), np.log(hi + _EPS)
         den = y_lo - 2.0 * y0 + y_hi
@@ -351,7 +351,7 @@ def parabolic_batch(lo: np.ndarray, mid: np.ndarray, hi: np.ndarray, edge: np.nd
 
 
 def refine_peak_batch(p: np.ndarray, i: np.ndarray, periodic: bool) -> np.ndarray:
-    """Row-wise :func:`~wiros.bearing.algorithms.base.refine_peak_1d`: ``p`` (F, n), ``i`` (F,) -> positions (F,)."""
+    """Row-wise :func:`~wiros.bearing.algorithms.spectrum.refine_peak_1d`: ``p`` (F, n), ``i`` (F,) -> positions (F,)."""
     n = p.shape[1]
     rows = np.arange(p.shape[0])
     if periodic:
@@ -364,7 +364,7 @@ def refine_peak_batch(p: np.ndarray, i: np.ndarray, periodic: bool) -> np.ndarra
 
 
 def csi_power_and_snr(csi: np.ndarray, baseband_hz: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """(``Σ|h|²`` (F,), :func:`~wiros.bearing.algorithms.base.estimate_snr` (F,)) of ``csi`` (F, K, M, T).
+    """(``Σ|h|²`` (F,), :func:`~wiros.bearing.algorithms.sigma.estimate_snr` (F,)) of ``csi`` (F, K, M, T).
 
     The SNR's noise term, the mean ``|h_{k−1} − 2h_k + h_{k+1}|²`` over runs of consecutive subcarriers, is
     expanded into per-subcarrier power and lag-1/lag-2 correlations (three read-only passes, no temporaries);
@@ -389,7 +389,7 @@ def csi_power_and_snr(csi: np.ndarray, baseband_hz: np.ndarray) -> tuple[np.ndar
 
 
 def peak_width_batch(cut: np.ndarray, i: np.ndarray, step_rad: float, periodic: bool) -> np.ndarray:
-    """Row-wise :func:`~wiros.bearing.algorithms.base.peak_width_rad` of ``cut`` (F, n) at ``i`` (F,)."""
+    """Row-wise :func:`~wiros.bearing.algorithms.sigma.peak_width_rad` of ``cut`` (F, n) at ``i`` (F,)."""
     n = cut.shape[1]
     rows = np.arange(cut.shape[0])
     if periodic:
@@ -406,7 +406,7 @@ def peak_width_batch(cut: np.ndarray, i: np.ndarray, step_rad: float, periodic: 
 
 def ambiguity_var_batch(cut: np.ndarray, i: np.ndarray, theta_rad: np.ndarray, periodic: bool,
                         rel_std: np.ndarray) -> np.ndarray:
-    """Row-wise :func:`~wiros.bearing.algorithms.base.ambiguity_var` of ``cut`` (F, n) at ``i`` (F,)."""
+    """Row-wise :func:`~wiros.bearing.algorithms.sigma.ambiguity_var` of ``cut`` (F, n) at ``i`` (F,)."""
     n_f, n = cut.shape
     rows = np.arange(n_f)
     if periodic:
@@ -438,7 +438,7 @@ def calibrated_sigma_batch(positions_m: np.ndarray, theta_rad: np.ndarray, freqs
                            n_snapshots: np.ndarray, grid_theta_rad: np.ndarray, periodic: bool, cut: np.ndarray,
                            i_peak: np.ndarray, kappa: float, floor_rad: float, ambiguity_rel_std: float,
                            fit_fraction: np.ndarray) -> np.ndarray:
-    """Frame-wise :func:`~wiros.bearing.algorithms.base.calibrated_sigma` (rad, (F,)) of frames on one array and
+    """Frame-wise :func:`~wiros.bearing.algorithms.sigma.calibrated_sigma` (rad, (F,)) of frames on one array and
     subcarrier set: ``theta_rad``, ``snr``, ``n_snapshots``, ``i_peak``, ``fit_fraction`` (NaN: none) are (F,),
     ``cut`` (F, n_theta)."""
     f = np.asarray(freqs_hz, float).ravel()

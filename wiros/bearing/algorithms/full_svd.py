@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import BearingEstimator, Estimate, SigmaParams, register
+from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
+from wiros.bearing.algorithms.sigma import SigmaParams
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared
 

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from wiros.bearing.algorithms.base import BearingEstimator, Estimate, SigmaParams, mdl_order, register
+from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
 from wiros.bearing.algorithms.full_svd import principal_subspace, stacked_columns
+from wiros.bearing.algorithms.sigma import SigmaParams
+from wiros.bearing.algorithms.spectrum import mdl_order
 
 MAX_PATHS = 6
 

@@ -16,8 +16,9 @@ from functools import lru_cache
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from wiros.bearing.algorithms.base import (BearingEstimator, Estimate, SigmaParams, angle_steering, delay_steering,
-                                           mdl_order, register)
+from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
+from wiros.bearing.algorithms.sigma import SigmaParams
+from wiros.bearing.algorithms.spectrum import angle_steering, delay_steering, mdl_order
 from wiros.bearing.errors import BadCsi
 from wiros.csi.channels import SUBCARRIER_SPACING_HZ
 from wiros.errors import ParameterError
