@@ -24,12 +24,35 @@ def read_text(path: str | Path) -> str:
         raise InputFileError(path, f"cannot read: {exc.strerror or exc}") from None
 
 
-def read_yaml(path: str | Path) -> Any:
-    """Parse a YAML file safely; any problem with the file -> :class:`InputFileError`."""
+class YamlError(InputFileError):
+    """A file that is not valid YAML. ``line`` and ``column`` (1-based, None when the parser gives no position)
+    locate the problem; ``detail`` is the parser's short description of it."""
+
+    def __init__(self, path: object, problem: str, line: int | None = None, column: int | None = None,
+                 detail: str = "") -> None:
+        super().__init__(path, problem)
+        self.line, self.column, self.detail = line, column, detail or problem
+
+    @property
+    def where(self) -> str:
+        """`` at line L, column C`` when the position is known, else ``""``."""
+        return f" at line {self.line}, column {self.column}" if self.line is not None else ""
+
+
+def parse_yaml(text: str, source: str | Path) -> Any:
+    """Parse YAML text read from ``source`` safely; a syntax error -> :class:`YamlError` naming ``source``."""
     import yaml
 
-    text = read_text(path)
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise InputFileError(path, f"not valid YAML: {exc}") from None
+        mark = getattr(exc, "problem_mark", None)
+        raise YamlError(source, f"not valid YAML: {exc}", mark.line + 1 if mark is not None else None,
+                        mark.column + 1 if mark is not None else None,
+                        str(getattr(exc, "problem", None) or exc)) from None
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file safely; any problem with the file -> :class:`InputFileError` (:class:`YamlError` when it
+    is not valid YAML)."""
+    return parse_yaml(read_text(path), path)

@@ -27,10 +27,6 @@ NODE_DEFAULTS: dict[str, Any] = {
 }
 
 
-def _stamp_s(stamp: Any) -> float:
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
 def ellipse_points(xy, cov, n_sigma: float = 2.0, n: int = 32) -> np.ndarray:
     """(n+1, 2) closed outline of the ``n_sigma`` covariance ellipse of a 2-D estimate."""
     w, v = np.linalg.eigh(np.asarray(cov, float))
@@ -42,6 +38,7 @@ def ellipse_points(xy, cov, n_sigma: float = 2.0, n: int = 32) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     from geometry_msgs.msg import Point, PoseWithCovarianceStamped
     from nav_msgs.msg import Odometry
+    from wiros.ros.convert import bearing_from_estimate_msg, set_yaw, time_from_msg, yaw_from_quaternion
     from wiros.ros.runtime import run_node
     from rclpy.node import Node
     from rf_msgs.msg import BearingEstimate
@@ -81,22 +78,20 @@ def main(argv: list[str] | None = None) -> int:
                                    f"poses {node_d['pose_topic']} -> {node_d['marker_topic']}")
 
         def on_pose(self, msg: Any) -> None:
-            p, q = msg.pose.pose.position, msg.pose.pose.orientation
-            yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-            t = _stamp_s(msg.header.stamp)
+            p = msg.pose.pose.position
+            yaw = yaw_from_quaternion(msg.pose.pose.orientation)
+            t = time_from_msg(msg.header.stamp)
             if self.poses and t <= self.poses[-1][0]:
                 self.n_dropped += 1
                 return
             self.poses.append((t, float(p.x), float(p.y), yaw))
 
         def on_bearing(self, msg: Any) -> None:
-            if str(msg.rx_id).lower() != self.robot or not math.isfinite(msg.aoa_rad) or not msg.sigma_aoa_rad > 0:
+            b = bearing_from_estimate_msg(msg)
+            if b.rx_id.lower() != self.robot or not math.isfinite(b.aoa_rad) or not b.sigma_aoa_rad > 0:
                 self.n_dropped += 1
                 return
-            mac = ":".join(f"{int(b):02x}" for b in bytes(msg.txmac))
-            self.bearings.append(Bearing(t=_stamp_s(msg.header.stamp), rx_id=str(msg.rx_id), txmac=mac,
-                                         chan=int(msg.chan), bw_mhz=int(msg.bw) or 20, rssi_dbm=float(msg.rssi),
-                                         aoa_rad=float(msg.aoa_rad), sigma_aoa_rad=float(msg.sigma_aoa_rad)))
+            self.bearings.append(b)
             if len(self.bearings) > int(self.p["max_bearings"]):
                 del self.bearings[: len(self.bearings) // 10]
 
@@ -115,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                     m = Marker()
                     m.header.stamp, m.header.frame_id = stamp, self.p["frame_id"]
                     m.ns, m.id, m.type, m.action = ns, j, mtype, Marker.ADD
-                    m.pose.orientation.w = 1.0
+                    set_yaw(m.pose.orientation, 0.0)
                     m.color.r, m.color.g, m.color.b, m.color.a = 1.0, 0.5, 0.0, 0.9
                     if mtype == Marker.SPHERE:
                         m.pose.position.x, m.pose.position.y = d.x, d.y

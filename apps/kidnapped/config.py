@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 from wiros.errors import ParameterError
+from wiros.mapping import dataclass_from_mapping
 
 
 @dataclass
@@ -24,6 +25,8 @@ class LocalizerConfig:
     region_margin_m: float = 3.0
     n_iter: int = 15
     speed_prior_m_s: float = 0.3
+    per_ap_weight: str = "each"
+    variance_factor: bool = False
     # track
     keyframe_s: float = 0.2
     lag_s: float = 3.0
@@ -39,6 +42,16 @@ class LocalizerConfig:
     accel_sigma_m_s2: float = 0.2
     adaptive_sigma: bool = False
     adaptive_window: int = 300
+    track_cov_floor: str = "snapshot"
+    # link self-calibration (kidnapped.linkcal): per-AP AoA bias and noise scale learnt from the fixes
+    link_calibration: bool = False
+    link_bias_sigma_deg: float = 10.0
+    link_memory_s: float = 120.0
+    link_window: int = 200
+    link_scale: bool = True
+    link_min_fixes: int = 20
+    link_update_s: float = 0.5
+    link_max_age_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.per_ap not in ("latest", "all"):
@@ -49,6 +62,10 @@ class LocalizerConfig:
             raise ParameterError(f"motion must be random_walk or constant_velocity, got {self.motion!r}")
         if not 0.0 <= self.output_lag_s < self.lag_s:
             raise ParameterError(f"output_lag_s must be in [0, lag_s), got {self.output_lag_s!r}")
+        if self.track_cov_floor not in ("snapshot", "none"):
+            raise ParameterError(f"track_cov_floor must be snapshot or none, got {self.track_cov_floor!r}")
+        if self.per_ap_weight not in ("each", "one"):
+            raise ParameterError(f"per_ap_weight must be each or one, got {self.per_ap_weight!r}")
         if self.mirror not in ("none", "mixture"):
             raise ParameterError(f"mirror must be none or mixture, got {self.mirror!r}")
         for name in ("window_s", "robust_k", "track_robust_k", "keyframe_s", "lag_s", "walk_sigma_m_rts", "gate_sigmas"):
@@ -59,21 +76,17 @@ class LocalizerConfig:
 
     @classmethod
     def from_dict(cls, data: dict | None) -> "LocalizerConfig":
-        data = dict(data or {})
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ParameterError(f"unknown localizer parameters {unknown}; known: {sorted(known)}")
-        return cls(**data)
+        return dataclass_from_mapping(cls, data, lambda unknown, known: ParameterError(
+            f"unknown localizer parameters {sorted(unknown)}; known: {known}"))
 
     @classmethod
     def from_yaml(cls, path: str | Path | None = None) -> "LocalizerConfig":
         """Load ``path`` (default: the packaged wiros/config/localizer.yaml, section ``localizer``)."""
-        import yaml
+        from wiros.io import read_yaml
 
         if path is None:
             from wiros.resources import packaged_config
 
             path = packaged_config("localizer.yaml")
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        data = read_yaml(path) or {}
         return cls.from_dict(data.get("localizer", data))

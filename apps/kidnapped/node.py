@@ -29,14 +29,6 @@ NODE_DEFAULTS: dict[str, Any] = {
 }
 
 
-def _stamp_s(stamp: Any) -> float:
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
-def _mac(raw: Any) -> str:
-    return ":".join(f"{int(b):02x}" for b in bytes(raw))
-
-
 def load_node_config(path: str | None) -> tuple[dict, dict]:
     """``(localizer section, node section with defaults)`` of the YAML at ``path`` (default: the packaged one)."""
     from wiros.io import read_yaml
@@ -58,6 +50,8 @@ def pose_msg_fields(xy, cov) -> tuple[list[float], list[float]]:
 
 def main(argv: list[str] | None = None) -> int:
     from geometry_msgs.msg import PoseWithCovarianceStamped
+    from wiros.ros.convert import (BearingMessageError, bearing_from_estimate_msg, bearing_from_upstream_msg,
+                                   set_yaw, time_to_msg)
     from wiros.ros.runtime import run_node
     from rclpy.node import Node
     from rf_msgs.msg import Bearing as UpstreamBearing
@@ -98,36 +92,36 @@ def main(argv: list[str] | None = None) -> int:
             self.get_logger().info(f"{NODE_NAME}: {node_d['mode']} mode, {len(self.aps)} APs, bearings {topics}, "
                                    f"upstream {up} -> {node_d['pose_topic']}")
 
-        def _mine(self, txmac: Any) -> bool:
-            if self.robot is None or _mac(txmac) == self.robot:
+        def _mine(self, txmac: str) -> bool:
+            if self.robot is None or txmac == self.robot:
                 return True
             self.n_other_tx += 1
             return False
 
         def on_estimate(self, msg: Any) -> None:
-            if self._mine(msg.txmac):
-                self.loc.add(_stamp_s(msg.header.stamp), str(msg.rx_id), float(msg.aoa_rad),
-                             float(msg.sigma_aoa_rad), int(msg.seq))
+            b = bearing_from_estimate_msg(msg)
+            if self._mine(b.txmac):
+                self.loc.add(b.t, b.rx_id, b.aoa_rad, b.sigma_aoa_rad, b.seq)
                 self.step()
 
         def on_upstream(self, msg: Any) -> None:
-            if len(msg.aoa) == 0:
+            try:
+                b = bearing_from_upstream_msg(msg, self.default_sigma)
+            except BearingMessageError:
                 self.loc.n_bad += 1
                 return
-            if self._mine(msg.txmac):
-                self.loc.add_index(_stamp_s(msg.header.stamp), int(msg.ap_id), float(msg.aoa[0]),
-                                   self.default_sigma, int(msg.seq))
+            if self._mine(b.txmac):     # upstream names the receiver by its index in the APS file
+                self.loc.add_index(b.t, int(msg.ap_id), b.aoa_rad, b.sigma_aoa_rad, b.seq)
                 self.step()
 
         def step(self) -> None:
             for fix in self.loc.advance():
                 out = PoseWithCovarianceStamped()
-                out.header.stamp.sec = int(math.floor(fix.t))
-                out.header.stamp.nanosec = min(int((fix.t - math.floor(fix.t)) * 1e9), 999_999_999)
+                out.header.stamp = time_to_msg(fix.t)
                 out.header.frame_id = self.p["frame_id"]
                 pos, cov = pose_msg_fields(fix.xy, fix.cov)
                 out.pose.pose.position.x, out.pose.pose.position.y, out.pose.pose.position.z = pos
-                out.pose.pose.orientation.w = 1.0
+                set_yaw(out.pose.pose.orientation, 0.0)
                 out.pose.covariance = cov
                 self.pub_pose.publish(out)
             if self.loc.status != self.last_status:

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
 from wiros.resources import config_path
 from typing import Any
 
-import yaml
-
 from wiros.errors import InputFileError, ParameterError
 from wiros.factors import ArrayMount
+from wiros.io import read_yaml
+from wiros.mapping import check_keys, field_names
 
 from .backend import SlamConfig
 
@@ -21,14 +20,15 @@ DEFAULT_CONFIG = config_path("slam_node.yaml")
 
 def slam_config_from_dict(d: dict[str, Any]) -> SlamConfig:
     """``slam`` section -> SlamConfig; ``*_deg`` keys fill the matching ``*_rad`` field; unknown keys are errors."""
-    fields = {f.name for f in dataclasses.fields(SlamConfig)}
+    fields = field_names(SlamConfig)
+    degrees = {name[:-4] + "_deg" for name in fields if name.endswith("_rad")}
+    d = d or {}
+    check_keys(d, fields | degrees, lambda unknown, _: ParameterError(f"unknown slam parameter {unknown[0]!r}"))
     kw: dict[str, Any] = {}
-    for key, value in (d or {}).items():
+    for key, value in d.items():
         name = key
         if key.endswith("_deg") and key[:-4] + "_rad" in fields:
             name, value = key[:-4] + "_rad", math.radians(float(value))
-        if name not in fields:
-            raise ParameterError(f"unknown slam parameter {key!r}")
         if name == "robot_mount":
             value = value if isinstance(value, ArrayMount) else ArrayMount.from_dict(value)
         kw[name] = value
@@ -38,12 +38,7 @@ def slam_config_from_dict(d: dict[str, Any]) -> SlamConfig:
 def load_config(path: str | Path | None = None) -> tuple[SlamConfig, dict[str, Any]]:
     """(SlamConfig, node section) from a YAML file (default: the packaged slam_node.yaml)."""
     path = Path(path) if path else DEFAULT_CONFIG
-    try:
-        doc = yaml.safe_load(path.read_text()) or {}
-    except OSError as exc:
-        raise InputFileError(path, f"cannot open: {exc}") from None
-    except yaml.YAMLError as exc:
-        raise InputFileError(path, f"not valid YAML: {exc}") from None
+    doc = read_yaml(path) or {}
     if not isinstance(doc, dict):
         raise InputFileError(path, "expected a mapping with sections slam and node")
     try:

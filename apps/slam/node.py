@@ -13,44 +13,18 @@ Parameters: wiros/config/slam_node.yaml (``config_file`` parameter), each key ov
 
 from __future__ import annotations
 
-import math
 import sys
 from typing import Any
 
 import numpy as np
-
-from wiros.bearing.types import Bearing
 
 from .backend import SlamBackend
 from .config import load_config, slam_config_from_dict
 from .io import read_aps_yaml
 
 
-def _yaw_from_quat(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
-def _quat_from_yaw(q: Any, yaw: float) -> None:
-    q.x, q.y, q.z, q.w = 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
-
-
-def _stamp_s(stamp: Any) -> float:
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
-def bearing_from_msg(msg: Any) -> Bearing:
-    """rf_msgs/BearingEstimate -> :class:`wiros.bearing.Bearing`."""
-    mac = ":".join(f"{int(b):02x}" for b in bytes(msg.txmac))
-    aod = float(msg.aod_rad) if msg.has_aod and math.isfinite(msg.aod_rad) else None
-    s_aod = float(msg.sigma_aod_rad) if msg.has_aod and math.isfinite(msg.sigma_aod_rad) else None
-    return Bearing(t=_stamp_s(msg.header.stamp), rx_id=str(msg.rx_id), txmac=mac, chan=int(msg.chan),
-                   bw_mhz=int(msg.bw), rssi_dbm=float(msg.rssi) if msg.rssi != 0 else float("nan"),
-                   aoa_rad=float(msg.aoa_rad), aod_rad=aod, sigma_aoa_rad=float(msg.sigma_aoa_rad),
-                   sigma_aod_rad=s_aod, algorithm=str(msg.algorithm), calibrated=bool(msg.calibrated),
-                   seq=int(msg.seq))
-
-
 def main(argv: list[str] | None = None) -> int:
+    from wiros.ros.convert import bearing_from_estimate_msg, set_yaw, time_from_msg, time_to_msg, yaw_from_quaternion
     from wiros.ros.runtime import run_node
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
     from nav_msgs.msg import Odometry, Path
@@ -108,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def on_bearing(self, msg: Any) -> None:
             try:
-                self.be.add_bearing(bearing_from_msg(msg))
+                self.be.add_bearing(bearing_from_estimate_msg(msg))
             except (ValueError, TypeError) as exc:   # malformed message: count and go on
                 self.be.stats["dropped_bad_value"] += 1
                 self.get_logger().debug(f"bad bearing: {exc}")
@@ -116,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         def on_fix(self, msg: Any) -> None:
             p, c = msg.pose.pose.position, msg.pose.covariance
             cov = np.array([[c[0], c[1]], [c[6], c[7]]], float)
-            if self.be.offer_fix(_stamp_s(msg.header.stamp), np.array([p.x, p.y]), cov, self.fix_status):
+            if self.be.offer_fix(time_from_msg(msg.header.stamp), np.array([p.x, p.y]), cov, self.fix_status):
                 self.get_logger().warning(f"slam_node: relocalized at ({p.x:.1f}, {p.y:.1f}): new segment "
                                           f"{len(self.be.segment_starts_s) + 1} (kidnap)")
 
@@ -125,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
 
         def on_odom(self, msg: Any) -> None:
             p = msg.pose.pose
-            k = self.be.add_odometry(_stamp_s(msg.header.stamp), p.position.x, p.position.y,
-                                     _yaw_from_quat(p.orientation))
+            k = self.be.add_odometry(time_from_msg(msg.header.stamp), p.position.x, p.position.y,
+                                     yaw_from_quaternion(p.orientation))
             if not self.be.kf_t:
                 return
             t, pose, cov = self.be.current_pose()
@@ -134,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             out.header.stamp = msg.header.stamp
             out.header.frame_id = self.map_frame
             out.pose.pose.position.x, out.pose.pose.position.y = pose.x(), pose.y()
-            _quat_from_yaw(out.pose.pose.orientation, pose.theta())
+            set_yaw(out.pose.pose.orientation, pose.theta())
             c = [0.0] * 36
             c[0], c[1], c[5], c[6], c[7], c[11] = cov[0, 0], cov[0, 1], cov[0, 2], cov[1, 0], cov[1, 1], cov[1, 2]
             c[30], c[31], c[35] = cov[2, 0], cov[2, 1], cov[2, 2]
@@ -146,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
             tf.header = out.header
             tf.child_frame_id = self.odom_frame
             tf.transform.translation.x, tf.transform.translation.y = m2o.x(), m2o.y()
-            _quat_from_yaw(tf.transform.rotation, m2o.theta())
+            set_yaw(tf.transform.rotation, m2o.theta())
             self.pub_tf.publish(tf)
             if k is not None:
                 self.publish_map(msg.header.stamp)
@@ -159,10 +133,9 @@ def main(argv: list[str] | None = None) -> int:
             for t, (x, y, yaw) in zip(kt, poses):
                 ps = PoseStamped()
                 ps.header.frame_id = self.map_frame
-                ps.header.stamp.sec = int(t)
-                ps.header.stamp.nanosec = int((t - int(t)) * 1e9)
+                ps.header.stamp = time_to_msg(float(t))
                 ps.pose.position.x, ps.pose.position.y = float(x), float(y)
-                _quat_from_yaw(ps.pose.orientation, float(yaw))
+                set_yaw(ps.pose.orientation, float(yaw))
                 path.poses.append(ps)
             self.pub_path.publish(path)
             arr = MarkerArray()
@@ -173,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
                     m.header.frame_id = self.map_frame
                     m.ns, m.id, m.type, m.action = "wiros_aps", 3 * j + kind, mtype, Marker.ADD
                     m.pose.position.x, m.pose.position.y = float(xy[0]), float(xy[1])
-                    _quat_from_yaw(m.pose.orientation, float(yaw))
+                    set_yaw(m.pose.orientation, float(yaw))
                     s_xy = float(np.sqrt(max(cov[0, 0], cov[1, 1])))
                     m.scale.x = m.scale.y = m.scale.z = max(0.2, 2 * s_xy) if kind == 0 else 0.3
                     if kind == 1:

@@ -22,15 +22,14 @@ def run(args: argparse.Namespace) -> int:
     import csv
     from pathlib import Path
 
-    import yaml
-
     from wiros.bearing.io import read_bearings_csv
     from iot_mapping.mapper import MapperConfig, map_devices, read_poses_csv, write_devices_csv
 
+    from wiros.io import read_yaml
     from wiros.resources import packaged_config
 
     cfg_path = Path(args.config) if args.config else packaged_config("iot_mapper.yaml")
-    data = yaml.safe_load(cfg_path.read_text())
+    data = read_yaml(cfg_path)
     cfg = MapperConfig.from_dict((data or {}).get("mapper"))
     poses = read_poses_csv(args.poses)
     devices = map_devices(poses, read_bearings_csv(args.bearings), args.robot_id, cfg)

@@ -51,13 +51,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    import yaml
 
     from tqdm import tqdm
 
     from wiros.arrays import load_array
     from wiros.bearing.io import read_bearings_csv
     from wiros.factors import ArrayMount
+    from wiros.io import read_yaml
     from wiros_slam import SlamBackend, read_aps_yaml, read_odom_csv, write_aps_yaml, write_traj_csv
     from wiros_slam.config import load_config
 
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     write_traj_csv(args.out, t, poses)
     est = be.ap_estimates()
     if args.aps_out:
-        raw = (yaml.safe_load(open(args.aps)) or {}).get("aps", [])
+        raw = (read_yaml(args.aps) or {}).get("aps", [])
         write_aps_yaml(args.aps_out, raw, aps, est)
     ut = np.asarray(be.update_times_s) * 1e3
     print(f"keyframes {len(be.kf_t)}, APs {len(est)}/{len(aps)} initialised, "

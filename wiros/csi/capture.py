@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Iterator
 
 from wiros.csi.errors import CaptureError
-from wiros.csi.frames import Frame, FrameAssembler
+from wiros.csi.frames import Frame, assemble
 from wiros.csi.nexmon import decode_batch
 from wiros.csi.pcap import read_udp
 
@@ -43,14 +43,9 @@ def iter_pcap_frames(path: str | Path, *, chip: str | None = None, autoscale: bo
     stats.drops.update(drops)
     if records.skipped:
         stats.drops["not_nexmon_udp"] += records.skipped
-    assembler = FrameAssembler(timeout_s=timeout_s, rx_id=rx_id or "")
     datagrams = sorted((d for batch in batches.values() for d in batch), key=lambda d: d.t)
     stats.datagrams += len(datagrams)
-    for d in datagrams:
-        for frame in assembler.poll(d.t) + assembler.push(d):
-            stats.frames += 1
-            yield frame
-    for frame in assembler.flush():
+    for frame in assemble(datagrams, timeout_s=timeout_s, rx_id=rx_id or ""):
         stats.frames += 1
         yield frame
 

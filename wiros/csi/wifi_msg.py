@@ -60,13 +60,30 @@ def _get(obj: Any, name: str) -> Any:
     return obj[name] if isinstance(obj, Mapping) else getattr(obj, name)
 
 
+_SEC_MAX = 2**31 - 1        # builtin_interfaces/Time.sec is an int32
+
+
+class StampError(CsiError, ValueError):
+    """A time no ROS stamp can carry: negative, NaN, infinite or past 2038 (``Time.sec`` is an int32)."""
+
+
 def stamp_from_time(t: float) -> tuple[int, int]:
-    """(sec, nanosec) of a time in seconds, with nanosec in [0, 1e9)."""
+    """(sec, nanosec) of a time in seconds, rounded to the nearest nanosecond, with nanosec in [0, 1e9)
+    (0.9999999995 s is (1, 0)). A negative, non-finite or too large time raises :class:`StampError`."""
+    if not math.isfinite(t) or t < 0:
+        raise StampError(f"time {t!r} s cannot be a ROS stamp (it must be finite and >= 0)")
     sec = math.floor(t)
     nanosec = int(round((t - sec) * 1e9))
     if nanosec >= 1_000_000_000:
         sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    if sec > _SEC_MAX:
+        raise StampError(f"time {t!r} s is past the last ROS stamp ({_SEC_MAX} s)")
     return int(sec), nanosec
+
+
+def time_from_stamp(sec: int, nanosec: int) -> float:
+    """The time in seconds of a (sec, nanosec) stamp (the inverse of :func:`stamp_from_time`)."""
+    return int(sec) + int(nanosec) * 1e-9
 
 
 def frame_to_wifi_fields(frame: Frame) -> dict[str, Any]:
@@ -130,7 +147,7 @@ def frame_from_wifi_fields(msg: Any) -> Frame:
         raise WifiMessageError(f"txmac has {len(mac)} bytes, expected 6")
     header = _get(msg, "header")
     stamp = _get(header, "stamp")
-    t = int(_get(stamp, "sec")) + int(_get(stamp, "nanosec")) * 1e-9
+    t = time_from_stamp(_get(stamp, "sec"), _get(stamp, "nanosec"))
     rx_id = str(_get(msg, "rx_id") or _get(header, "frame_id") or "")
     rssi = int(_get(msg, "rssi"))
     return Frame(csi=csi, valid=valid, txmac=mac_to_str(mac), seq=int(_get(msg, "seq_num")),
@@ -138,5 +155,5 @@ def frame_from_wifi_fields(msg: Any) -> Frame:
                  t=t, rx_id=rx_id, fc=int(_get(msg, "fc")), n_datagrams=int(valid.sum()))
 
 
-__all__ = ["WIFI_TYPE", "WifiMessageError", "frame_from_wifi_fields", "frame_to_wifi_fields", "rf_msgs_definitions",
-           "rf_msgs_msg_dir", "stamp_from_time"]
+__all__ = ["WIFI_TYPE", "StampError", "WifiMessageError", "frame_from_wifi_fields", "frame_to_wifi_fields",
+           "rf_msgs_definitions", "rf_msgs_msg_dir", "stamp_from_time", "time_from_stamp"]

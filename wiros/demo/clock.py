@@ -108,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from rf_msgs.msg import CsiStatus
     from wiros.demo.pacing import Pacer
+    from wiros.ros.convert import time_to_msg
 
     registry = args.registry
     for stale in (GO_FILE, HOLD_FILE, PACING_FILE, CLOCK_FILE):
@@ -168,11 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                        f"{holders[0].split('|')[0]} runs a router command") if holders else \
                     f"{who.split('|')[0]} lags {lag:.2f} s"
                 node.get_logger().info(f"scene paused at t = {t:.2f} s: {why} (pause {pacer.stats.pauses})")
-        stamp = clock.stamp_s()
-        m = ClockMsg()
-        m.clock.sec = int(math.floor(stamp))
-        m.clock.nanosec = min(999_999_999, int(round((stamp - math.floor(stamp)) * 1e9)))
-        pub.publish(m)
+        pub.publish(ClockMsg(clock=time_to_msg(clock.stamp_s())))
 
     node.create_timer(1.0 / args.publish_hz, tick, clock=steady)
     print(f"epoch {epoch:.6f}", flush=True)

@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     from wiros.demo.scenario import KidnapSpec, apply_kidnap
     from wiros.demo.source import KIDNAP_ENV
     from wiros.sim import Scene, Simulator
+    from wiros.ros.convert import time_to_msg
     from wiros.sim.motion import odometry_message
 
     sim = Simulator(Scene.load(args.scene), seed=args.seed)
@@ -52,9 +53,10 @@ def main(argv: list[str] | None = None) -> int:
         prev = odom.pose_at(max(0.0, t_sim - 0.1))
         v = math.hypot(*(pose[:2] - prev[:2])) / 0.1
         w = math.remainder(pose[2] - prev[2], 2 * math.pi) / 0.1
-        d = odometry_message(epoch + t_sim, pose, (v, w))
+        t = epoch + t_sim
+        d = odometry_message(t, pose, (v, w))
         m = Odometry()
-        m.header.stamp.sec, m.header.stamp.nanosec = d["header"]["stamp"]["sec"], d["header"]["stamp"]["nanosec"]
+        m.header.stamp = time_to_msg(t)
         m.header.frame_id, m.child_frame_id = d["header"]["frame_id"], d["child_frame_id"]
         pp = d["pose"]["pose"]
         m.pose.pose.position.x, m.pose.pose.position.y = pp["position"]["x"], pp["position"]["y"]

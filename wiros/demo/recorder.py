@@ -14,7 +14,6 @@ recorder runs on the scene clock and reports how far behind it is (``lag_s`` of 
 from __future__ import annotations
 
 import math
-import struct
 import threading
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -46,18 +45,6 @@ def get_message(kind: str) -> Any:
     import importlib
     pkg, _, name = kind.split("/")
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
-
-
-def _t(stamp: Any) -> float:
-    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
-
-
-def _mac(b: Any) -> str:
-    return ":".join(f"{int(x):02x}" for x in bytes(b))
-
-
-def _yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 @dataclass
@@ -123,15 +110,19 @@ class Recorder:
 
     # -- handlers ------------------------------------------------------------------------------------------------
     def _handler(self, topic: str, kind: str):
+        from wiros.ros.convert import (bearing_from_estimate_msg, clock_now_s, mac_from_msg, serialized_stamp_s,
+                                       time_from_msg, yaw_from_quaternion)
         r = self.rec
+
+        def planar(stamp: Any, pose: Any) -> tuple[float, float, float, float]:
+            """(t, x, y, yaw) of a stamp and a geometry_msgs/Pose."""
+            return (time_from_msg(stamp), pose.position.x, pose.position.y, yaw_from_quaternion(pose.orientation))
 
         def wifi(data: bytes):
             # raw (serialized) subscription: keeping up costs a copy, not a 60 KB deserialisation per frame;
             # finish() decodes what is kept. The header stamp is the first field after the CDR encapsulation.
-            age = math.nan
-            if len(data) >= 12:
-                sec, nsec = struct.unpack_from("<iI", data, 4)
-                age = self._lag_t(sec + 1e-9 * nsec)
+            stamp_s = serialized_stamp_s(data)
+            age = math.nan if math.isnan(stamp_s) else self._lag_t(stamp_s)
             with self.lock:
                 r.csi_counts[topic] += 1
                 if len(r.csi_age_s) < 100_000:
@@ -140,10 +131,11 @@ class Recorder:
                     r.raw_csi[topic].append(bytes(data))
 
         def bearing(m):
-            self._lag(m.header.stamp)
+            b = bearing_from_estimate_msg(m)
+            self._lag_t(b.t)
+            rssi_dbm = b.rssi_dbm if math.isfinite(b.rssi_dbm) else 0.0     # recorded as sent: 0 = unknown
             with self.lock:
-                r.bearings[topic].append((_t(m.header.stamp), str(m.rx_id), _mac(m.txmac), float(m.aoa_rad),
-                                          float(m.sigma_aoa_rad), float(m.rssi), int(m.chan)))
+                r.bearings[topic].append((b.t, b.rx_id, b.txmac, b.aoa_rad, b.sigma_aoa_rad, rssi_dbm, b.chan))
 
         def status(m):
             this = {"rx_id": m.rx_id, "datagrams_received": int(m.datagrams_received),
@@ -158,8 +150,8 @@ class Recorder:
 
         def switch(m):
             with self.lock:
-                r.switches.append((topic, _t(m.header.stamp), int(m.from_channel), int(m.to_channel),
-                                   float(m.downtime_s), str(m.reason), _mac(m.target_mac)))
+                r.switches.append((topic, time_from_msg(m.header.stamp), int(m.from_channel), int(m.to_channel),
+                                   float(m.downtime_s), str(m.reason), mac_from_msg(m.target_mac)))
 
         def aps(m):
             with self.lock:
@@ -175,32 +167,29 @@ class Recorder:
                     return
                 img = arr[:m.height * m.step].reshape(m.height, m.step)[:, :m.width * 3].reshape(m.height, m.width, 3)
                 keep = r.images[topic]
-                keep.append((_t(m.header.stamp), img.copy()))
+                keep.append((time_from_msg(m.header.stamp), img.copy()))
                 if len(keep) > self.max_images:
                     keep.pop(0)
 
         def pose_cov(m):
             p, c = m.pose.pose, m.pose.covariance
             with self.lock:
-                r.poses[topic].append((_t(m.header.stamp), p.position.x, p.position.y, _yaw(p.orientation),
-                                       float(c[0]), float(c[1]), float(c[7])))
+                r.poses[topic].append((*planar(m.header.stamp, p), float(c[0]), float(c[1]), float(c[7])))
 
         def pose(m):
             p = m.pose
             with self.lock:
-                r.poses[topic].append((_t(m.header.stamp), p.position.x, p.position.y, _yaw(p.orientation),
-                                       math.nan, math.nan, math.nan))
+                r.poses[topic].append((*planar(m.header.stamp, p), math.nan, math.nan, math.nan))
 
         def path(m):
-            rows = [(_t(ps.header.stamp), ps.pose.position.x, ps.pose.position.y, _yaw(ps.pose.orientation))
-                    for ps in m.poses]
+            rows = [planar(ps.header.stamp, ps.pose) for ps in m.poses]
             with self.lock:
                 r.paths[topic] = np.array(rows, float).reshape(-1, 4)
 
         def odom(m):
             p = m.pose.pose
             with self.lock:
-                r.odom[topic].append((_t(m.header.stamp), p.position.x, p.position.y, _yaw(p.orientation)))
+                r.odom[topic].append(planar(m.header.stamp, p))
 
         def markers(m):
             rows = [(mk.ns, int(mk.id), int(mk.type), mk.pose.position.x, mk.pose.position.y, mk.scale.x, mk.text)
@@ -212,7 +201,7 @@ class Recorder:
                 r.marker_lines[topic] = strips
 
         def string(m):
-            t = self._clock.now().nanoseconds * 1e-9     # the node clock: simulated time in the demo
+            t = clock_now_s(self._clock)     # the node clock: simulated time in the demo
             with self.lock:
                 r.strings[topic].append((t, str(m.data)))
 
@@ -222,9 +211,6 @@ class Recorder:
                 "nav_msgs/msg/Path": path, "nav_msgs/msg/Odometry": odom,
                 "visualization_msgs/msg/MarkerArray": markers, "std_msgs/msg/String": string}[kind]
 
-    def _lag(self, stamp: Any) -> None:
-        self._lag_t(_t(stamp))
-
     def _now_stamp_s(self) -> float | None:
         sc = self.scene_clock
         if callable(sc):
@@ -233,7 +219,10 @@ class Recorder:
                 self.scene_clock = sc
         if sc is not None:
             return sc.stamp_s()
-        return self._clock.now().nanoseconds * 1e-9 if self._clock is not None else None
+        if self._clock is None:
+            return None
+        from wiros.ros.convert import clock_now_s
+        return clock_now_s(self._clock)
 
     def _lag_t(self, t: float) -> float:
         now = self._now_stamp_s()

@@ -17,9 +17,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from wiros.errors import InputFileError, ParameterError
+from wiros.io import read_yaml
+from wiros.mapping import dataclass_from_mapping
 
 
 @dataclass
@@ -83,17 +83,15 @@ class DemoConfig:
             path = Path(str(ref))
         p = Path(path)
         try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
-            raise InputFileError(p, f"cannot read the demo config: {exc}") from None
+            data = read_yaml(p) or {}
+        except InputFileError as exc:
+            raise InputFileError(p, f"cannot read the demo config: {exc.problem}") from None
         if not isinstance(data, dict):
             raise InputFileError(p, "the demo config must be a mapping")
-        known = set(cls.__dataclass_fields__) - {"scenario", "source"}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InputFileError(p, f"unknown key(s) {', '.join(unknown)}")
         data.setdefault("scene", scenario)
-        cfg = cls(scenario=scenario, source=str(p), **data)
+        cfg = dataclass_from_mapping(cls, data, lambda unknown, _: InputFileError(
+            p, f"unknown key(s) {', '.join(sorted(map(str, unknown)))}"), exclude=("scenario", "source"),
+            scenario=scenario, source=str(p))
         cfg.validate()
         return cfg
 
@@ -130,7 +128,7 @@ def shipped_scene_path(name: str) -> Path:
 
 def derive_scene(cfg: DemoConfig, max_aps: int = 0) -> dict[str, Any]:
     """The shipped scene with the demo's bandwidth, frame rates, robot speed and impairments (a YAML-able mapping)."""
-    data = yaml.safe_load(shipped_scene_path(cfg.scene).read_text())
+    data = read_yaml(shipped_scene_path(cfg.scene))
     data["name"] = f"{data.get('name', cfg.scene)}-demo"
     data.setdefault("defaults", {})["bw_mhz"] = cfg.bw_mhz
     aps = list(data.get("aps") or [])

@@ -45,9 +45,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from wiros.errors import InputFileError
+from wiros.io import YamlError, read_yaml
 from wiros.launch.errors import LaunchConfigError
+from wiros.mapping import check_keys
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 _VAR_RE = re.compile(r"\$\{([^}]*)\}")
@@ -164,9 +165,8 @@ class _Ctx:
         if not isinstance(value, dict):
             raise self.fail(where, f"must be a mapping, got {type(value).__name__}")
         if keys is not None:
-            unknown = sorted(set(map(str, value)) - keys)
-            if unknown:
-                raise self.fail(where, f"unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(keys))})")
+            check_keys(value, keys, lambda unknown, allowed: self.fail(
+                where, f"unknown key(s) {', '.join(sorted(set(map(str, unknown))))} (allowed: {', '.join(allowed)})"))
         return value
 
     def strings(self, value: Any, where: str) -> tuple[str, ...]:
@@ -354,15 +354,11 @@ def load_config(path: str | Path, *, run_dir: str | Path | None = None,
     """Read and validate a launch YAML file (errors name the file)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LaunchConfigError(str(p), f"cannot read the launch file: {exc.__class__.__name__}: {exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise LaunchConfigError(str(p), f"invalid YAML{where}: {getattr(exc, 'problem', None) or exc}") from None
+        data = read_yaml(p)
+    except YamlError as exc:
+        raise LaunchConfigError(str(p), f"invalid YAML{exc.where}: {exc.detail}") from None
+    except InputFileError as exc:
+        raise LaunchConfigError(str(p), f"cannot read the launch file: {exc.problem}") from None
     return parse_config(data, str(p), config_dir=p.resolve().parent, run_dir=run_dir, variables=variables)
 
 

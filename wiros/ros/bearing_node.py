@@ -51,11 +51,12 @@ from wiros.bearing.preprocess import preprocess
 from wiros.bearing.render import render_mag_phase, render_profile
 from wiros.bearing.stale import CalibrationMonitor
 from wiros.bearing.types import Drop
-from wiros.csi.nexmon import mac_to_bytes
-from wiros.csi.wifi_msg import WifiMessageError, frame_from_wifi_fields
+from wiros.csi.wifi_msg import WifiMessageError
 from wiros.errors import InputFileError, ParameterError, WirosError
 from wiros.params import coerce_types
 from wiros.resources import config_path
+from wiros.ros.convert import (bearing_to_estimate_msg, bearing_to_upstream_msg, clock_now_s, frame_from_wifi_msg,
+                               mac_to_msg, set_yaw)
 from wiros.ros.runtime import run_node
 
 NODE_NAME = "wiros_bearing_node"
@@ -223,7 +224,7 @@ class BearingNode(Node):
 
     def _on_csi(self, msg: Wifi) -> None:
         try:
-            frame = frame_from_wifi_fields(msg)
+            frame = frame_from_wifi_msg(msg)
         except (WifiMessageError, ValueError) as exc:
             self._bad_messages += 1
             if self._bad_messages == 1 or self._bad_messages % 1000 == 0:
@@ -232,7 +233,7 @@ class BearingNode(Node):
         key = (frame.rx_id, int(frame.chan), int(frame.bw_mhz))
         st = self._key_stats(key)
         st.frames_in += 1
-        lag_s = self.get_clock().now().nanoseconds * 1e-9 - frame.t
+        lag_s = clock_now_s(self.get_clock()) - frame.t
         if lag_s > self._lag_max_s:
             self._lag_max_s = lag_s
         c = self.cfg
@@ -258,8 +259,9 @@ class BearingNode(Node):
         header = msg.header
         if c.frame_id:
             header.frame_id = c.frame_id
-        self.pub_bearing.publish(self._bearing_msg(msg, frame, b, header))
-        self.pub_estimate.publish(self._estimate_msg(msg, b, header))
+        self.pub_bearing.publish(bearing_to_upstream_msg(b, header, ap_id=msg.ap_id, n_tx=int(frame.valid_tx.sum()),
+                                                         n_rx=int(frame.valid_rx.sum())))
+        self.pub_estimate.publish(bearing_to_estimate_msg(b, header))
         if c.publish_marker:
             self.pub_marker.publish(self._marker(b, header))
         if want_images:
@@ -276,39 +278,6 @@ class BearingNode(Node):
             self.get_logger().warning(f"no calibration for rx_id={key[0]!r} chan={key[1]} bw={key[2]} MHz: "
                                       "bearings are uncalibrated (run `wiros calibrate`)")
 
-    @staticmethod
-    def _bearing_msg(msg: Wifi, frame, b, header) -> BearingMsg:
-        out = BearingMsg()
-        out.header = header
-        out.ap_id = int(msg.ap_id)
-        out.txmac = msg.txmac
-        out.n_tx = int(frame.valid_tx.sum())
-        out.n_rx = int(frame.valid_rx.sum())
-        out.seq = int(msg.seq_num)
-        out.rssi = [int(msg.rssi)]
-        out.aoa = [float(b.aoa_rad)]
-        return out
-
-    def _estimate_msg(self, msg: Wifi, b, header) -> BearingEstimate:
-        out = BearingEstimate()
-        out.header = header
-        out.rx_id = b.rx_id
-        out.txmac = msg.txmac
-        out.chan = int(b.chan)
-        out.bw = int(b.bw_mhz)
-        out.rssi = int(msg.rssi)
-        out.seq = int(msg.seq_num)
-        out.aoa_rad = float(b.aoa_rad)
-        out.sigma_aoa_rad = float(b.sigma_aoa_rad)
-        has_aod = b.aod_rad is not None and b.sigma_aod_rad is not None and math.isfinite(b.aod_rad) \
-            and math.isfinite(b.sigma_aod_rad)
-        out.has_aod = bool(has_aod)
-        out.aod_rad = float(b.aod_rad) if has_aod else math.nan
-        out.sigma_aod_rad = float(b.sigma_aod_rad) if has_aod else math.nan
-        out.algorithm = b.algorithm
-        out.calibrated = bool(b.calibrated)
-        return out
-
     def _marker(self, b, header) -> Marker:
         m = Marker()
         m.header = header
@@ -316,8 +285,7 @@ class BearingNode(Node):
         m.id = zlib.crc32(f"{b.rx_id}/{b.txmac}".encode()) & 0x7FFFFFFF
         m.type = Marker.ARROW
         m.action = Marker.ADD
-        m.pose.orientation.z = math.sin(b.aoa_rad / 2)
-        m.pose.orientation.w = math.cos(b.aoa_rad / 2)
+        set_yaw(m.pose.orientation, b.aoa_rad)
         m.scale.x, m.scale.y, m.scale.z = float(self.cfg.marker_length_m), 0.04, 0.04
         m.color.r, m.color.g, m.color.b, m.color.a = (0.1, 0.8, 0.2, 1.0) if b.calibrated else (0.9, 0.5, 0.1, 1.0)
         m.lifetime.sec = 2
@@ -337,7 +305,7 @@ class BearingNode(Node):
         info = ProfileMsg()
         info.header = header
         info.rx_id = b.rx_id
-        info.txmac = list(mac_to_bytes(b.txmac))
+        info.txmac = mac_to_msg(b.txmac)
         info.algorithm = b.algorithm
         info.kind = kind
         return info

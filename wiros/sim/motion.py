@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from wiros.convention import wrap_angle
+from wiros.csi.wifi_msg import stamp_from_time
 from wiros import poses as poses_io
 from wiros.errors import ParameterError
 from wiros.poses import write_pose_csv
@@ -187,14 +188,13 @@ def odometry_message(t: float, pose: np.ndarray, twist: tuple[float, float] = (0
                      frame_id: str = "odom", child_frame_id: str = "base_link",
                      pose_sigma: tuple[float, float, float] = (0.05, 0.05, 0.02)) -> dict:
     """nav_msgs/Odometry fields as nested dicts (``header.stamp.sec`` ...); ``twist`` = (v m/s, ω rad/s)."""
-    sec = int(math.floor(t))
+    sec, nanosec = stamp_from_time(t)
     yaw = float(pose[2])
     cov = [0.0] * 36
     cov[0], cov[7], cov[35] = pose_sigma[0] ** 2, pose_sigma[1] ** 2, pose_sigma[2] ** 2
     cov[14] = cov[21] = cov[28] = 1e6   # z, roll, pitch: not observed
     return {
-        "header": {"stamp": {"sec": sec, "nanosec": int(round((t - sec) * 1e9)) % 1_000_000_000},
-                   "frame_id": frame_id},
+        "header": {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": frame_id},
         "child_frame_id": child_frame_id,
         "pose": {"pose": {"position": {"x": float(pose[0]), "y": float(pose[1]), "z": 0.0},
                           "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}},

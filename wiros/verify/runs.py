@@ -32,8 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from wiros.errors import InputFileError
+from wiros.io import read_yaml
+from wiros.mapping import check_keys
 from wiros.verify.errors import ManifestError
 
 ROLES = ("stability", "calibration", "test", "drive")
@@ -101,16 +102,14 @@ def load_manifest(path: str | Path) -> RunSet:
     """Parse and check a manifest (every file must exist; calibration/test runs need poses and tx)."""
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ManifestError(path, "file not found") from None
-    except (OSError, yaml.YAMLError) as exc:
-        raise ManifestError(path, f"not a readable YAML manifest: {exc}") from None
+        doc = read_yaml(path)
+    except InputFileError as exc:
+        raise ManifestError(path, exc.problem if exc.problem == "file not found" else
+                            f"not a readable YAML manifest: {exc.problem}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("runs"), list) or not doc["runs"]:
         raise ManifestError(path, "expected a mapping with a non-empty 'runs' list")
-    unknown = set(doc) - {"array", "poses", "tx", "mac", "mount_yaw_deg", "calibration", "aps", "runs"}
-    if unknown:
-        raise ManifestError(path, f"unknown top-level keys {sorted(unknown)}")
+    check_keys(doc, {"array", "poses", "tx", "mac", "mount_yaw_deg", "calibration", "aps", "runs"},
+               lambda unknown, _: ManifestError(path, f"unknown top-level keys {sorted(unknown)}"))
     base = path.parent
     poses = _path(base, doc["poses"], "poses", path) if doc.get("poses") is not None else None
     tx = _tx(doc.get("tx"), "tx", path)
@@ -120,9 +119,8 @@ def load_manifest(path: str | Path) -> RunSet:
         where = f"runs[{i}]"
         if not isinstance(entry, dict) or "file" not in entry:
             raise ManifestError(path, f"{where}: expected a mapping with 'file'")
-        bad = set(entry) - {"file", "role", "reset", "poses", "tx", "mac", "calibration", "mount_yaw_deg"}
-        if bad:
-            raise ManifestError(path, f"{where}: unknown keys {sorted(bad)}")
+        check_keys(entry, {"file", "role", "reset", "poses", "tx", "mac", "calibration", "mount_yaw_deg"},
+                   lambda unknown, _: ManifestError(path, f"{where}: unknown keys {sorted(unknown)}"))
         roles = entry.get("role", "test")
         roles = set(roles if isinstance(roles, list) else [roles])
         if not roles or not roles <= set(ROLES):

@@ -3,8 +3,8 @@
 Bags are streamed message by message by :func:`wiros.csi.bag.read_frames`. pcap/pcapng captures are read by
 :func:`wiros.csi.pcap.read_udp`, which loads the whole file; here a capture is cut into chunks of whole packet records
 (each chunk written, with the file's global header or its pcapng section and interface blocks, to a scratch file and
-decoded there), and all chunks feed one :class:`~wiros.csi.frames.FrameAssembler`, so a frame split across a chunk
-boundary is still assembled. Memory is O(chunk), whatever the recording length.
+decoded there), and all chunks feed one :func:`~wiros.csi.frames.assemble`, so a frame split across a chunk boundary
+is still assembled. Memory is O(chunk), whatever the recording length.
 
 A damaged recording raises :class:`~wiros.csi.errors.CaptureError` (naming the file and the byte) *after* every frame
 before the damage was yielded, so callers can keep what was readable and report the damage.
@@ -19,8 +19,8 @@ from typing import BinaryIO, Callable, Iterator
 
 from wiros.csi.capture import CaptureStats, is_pcap
 from wiros.csi.errors import CaptureError
-from wiros.csi.frames import Frame, FrameAssembler
-from wiros.csi.nexmon import decode_batch
+from wiros.csi.frames import Frame, assemble
+from wiros.csi.nexmon import Datagram, decode_batch
 from wiros.csi.pcap import read_udp
 
 CHUNK_BYTES = 2 << 20            # ~2000 datagrams at 80 MHz
@@ -150,39 +150,45 @@ def iter_capture_frames(path: str | Path, *, chunk_bytes: int = CHUNK_BYTES, sta
     ``on_bytes(n)`` is called with the bytes consumed by each chunk (progress bars)."""
     path = Path(path)
     stats = stats if stats is not None else CaptureStats()
-    assembler = FrameAssembler(timeout_s=ASSEMBLY_TIMEOUT_S)
-    done = 0
-    with tempfile.TemporaryDirectory(prefix="wiros-verify-") as tmp:
-        scratch = Path(tmp) / "chunk.pcap"
-        try:
-            for data, reached in capture_chunks(path, chunk_bytes):
-                scratch.write_bytes(data)
-                del data
-                records = read_udp(scratch)
-                batches, drops = decode_batch(records)
-                stats.drops.update(drops)
-                if records.skipped:
-                    stats.drops["not_nexmon_udp"] += records.skipped
-                del records
-                datagrams = sorted((d for batch in batches.values() for d in batch), key=lambda d: d.t)
-                del batches
-                stats.datagrams += len(datagrams)
-                for d in datagrams:
-                    for frame in assembler.poll(d.t) + assembler.push(d):
-                        stats.frames += 1
-                        yield frame
-                del datagrams
-                if on_bytes is not None:
-                    on_bytes(reached - done)
-                done = reached
-        except CaptureError as exc:
-            if Path(exc.path) == scratch:                  # a problem found inside a chunk: name the real file
-                raise CaptureError(path, f"{exc.problem} (in the chunk ending at byte {done})") from exc
-            raise
-        finally:
-            for frame in assembler.flush():
-                stats.frames += 1
-                yield frame
+    damage: list[CaptureError] = []
+
+    def datagrams() -> Iterator[Datagram]:
+        # every chunk's datagrams in one stream, so one assembler sees them all (frames across a chunk boundary);
+        # damage ends the stream and is raised after the frames still in assembly are emitted
+        done = 0
+        with tempfile.TemporaryDirectory(prefix="wiros-verify-") as tmp:
+            scratch = Path(tmp) / "chunk.pcap"
+            try:
+                for data, reached in capture_chunks(path, chunk_bytes):
+                    scratch.write_bytes(data)
+                    del data
+                    records = read_udp(scratch)
+                    batches, drops = decode_batch(records)
+                    stats.drops.update(drops)
+                    if records.skipped:
+                        stats.drops["not_nexmon_udp"] += records.skipped
+                    del records
+                    chunk = sorted((d for batch in batches.values() for d in batch), key=lambda d: d.t)
+                    del batches
+                    stats.datagrams += len(chunk)
+                    yield from chunk
+                    del chunk
+                    if on_bytes is not None:
+                        on_bytes(reached - done)
+                    done = reached
+            except CaptureError as exc:
+                if Path(exc.path) != scratch:
+                    damage.append(exc)
+                else:                                      # a problem found inside a chunk: name the real file
+                    named = CaptureError(path, f"{exc.problem} (in the chunk ending at byte {done})")
+                    named.__cause__ = exc
+                    damage.append(named)
+
+    for frame in assemble(datagrams(), timeout_s=ASSEMBLY_TIMEOUT_S):
+        stats.frames += 1
+        yield frame
+    if damage:
+        raise damage[0]
 
 
 def iter_recording(path: str | Path, *, stats: CaptureStats | None = None,
