@@ -7,12 +7,12 @@ STAMPS   := $(VENV)/.wiros-stamps
 MSG_PKG  := msgs/rf_msgs
 MSG_SRCS := $(shell find $(MSG_PKG) -type f -not -name '*~' 2>/dev/null)
 
-.PHONY: setup sysdeps venv deps msgs ament sshd test test-under-load lint demo clean-stamps
+.PHONY: setup sysdeps venv deps msgs ament sshd chromium test test-under-load lint demo clean-stamps
 .DEFAULT_GOAL := setup
 # the steps build on each other (sysdeps before the venv, deps before msgs); keep them in order under -j
 .NOTPARALLEL:
 
-setup: sysdeps deps msgs ament sshd
+setup: sysdeps deps msgs ament sshd chromium
 
 # venv support, Python headers, g++ and cmake (apt-get when root and something is missing)
 sysdeps:
@@ -47,6 +47,16 @@ sshd:
 	    apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y openssh-server; \
 	else \
 	    echo "sshd: /usr/sbin/sshd missing and not root (or no apt-get); skipping, ssh tests will skip"; \
+	fi
+
+# chromium is only needed by the browser test of `wiros view` (tests/test_view.py); it skips without it.
+chromium:
+	@if command -v chromium >/dev/null; then \
+	    echo "chromium: $$(command -v chromium) present"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; \
+	else \
+	    echo "chromium: missing and not root (or no apt-get); skipping, the browser test of wiros view will skip"; \
 	fi
 
 test: setup lint

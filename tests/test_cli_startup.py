@@ -10,7 +10,7 @@ import pytest
 
 HEAVY = ("numpy", "scipy", "rosbags", "gtsam", "rclpy", "matplotlib", "yaml", "tqdm", "paramiko")
 COMMANDS = ("bag", "bearings", "calibrate", "convert", "decode", "demo", "iot-map", "launch", "localize", "router",
-            "sim", "slam", "verify")
+            "sim", "slam", "verify", "view")
 
 PROBE = """
 import sys

@@ -1,4 +1,5 @@
-"""``wiros demo [SCENARIO] [--duration S] [--out DIR] [--quick]``: the whole stack live on loopback, then a report.
+"""``wiros demo [SCENARIO] [--duration S] [--out DIR] [--quick] [--view]``: the whole stack live on loopback, then
+a report.
 
 Starts one virtual router per AP and one on the robot (real sshd when possible, else paramiko), a CSI node per
 router, the bearing nodes, the SLAM back end, the kidnapped localizer and the IoT mapper as separate processes under
@@ -23,6 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="demo config YAML (default: wiros/config/demo_SCENARIO.yaml)")
     p.add_argument("--verbose", action="store_true", help="print every process's output")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--view", action="store_true",
+                   help="also serve the live view (`wiros view`) while the demo runs and print its address")
+    p.add_argument("--view-port", type=int, default=8766, help="port of the live view (default: 8766; 0: any)")
     p.set_defaults(func=run)
 
 
@@ -32,8 +36,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not 1.0 <= args.duration <= 3600:
         raise ParameterError(f"--duration must be in [1, 3600] s, got {args.duration}")
+    if not 0 <= args.view_port <= 65535:
+        raise ParameterError(f"--view-port must be in [0, 65535], got {args.view_port}")
     res = run_demo(args.scenario, duration_s=args.duration, out=args.out, quick=args.quick, config_path=args.config,
-                   progress=not args.no_progress, verbose=args.verbose)
+                   progress=not args.no_progress, verbose=args.verbose, view=args.view, view_port=args.view_port)
     if res.leftover_pids:
         return 1
     return 1 if res.failure else 0

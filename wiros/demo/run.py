@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
+import signal
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -27,9 +30,13 @@ class DemoResult:
 
 def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: str | Path = "out",
              quick: bool = False, config_path: str | Path | None = None, progress: bool = True,
-             verbose: bool = False) -> DemoResult:
-    """Run the demo of ``scenario``; returns where the report is and the summary numbers."""
-    from wiros.launch import Supervisor, forward_signals, parse_config
+             verbose: bool = False, view: bool = False, view_port: int = 8766) -> DemoResult:
+    """Run the demo of ``scenario``; returns where the report is and the summary numbers.
+
+    ``view``: also start ``wiros view`` on ``view_port`` beside the graph (its own process, log in
+    ``run/logs/view.log``), print its address, and stop it once the report is written; its CPU use goes into the
+    summary (``view``)."""
+    from wiros.launch import Supervisor, parse_config
 
     cfg = DemoConfig.load(scenario, config_path)
     if duration_s is None:
@@ -48,6 +55,18 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
     sup = Supervisor(launch, out_dir / "run", sink=sys.stdout if verbose else None)
     os.environ.update(sup.ros_env)        # the recorder joins the graph with the same isolation as the children
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    viewer = ViewProcess.start(plan, cfg.seed, out_dir / "run" / "logs" / "view.log", view_port) if view else None
+    try:
+        return _run(cfg, plan, sup, out_dir, duration_s, progress, viewer)
+    finally:
+        if viewer is not None:
+            viewer.stop()
+
+
+def _run(cfg, plan, sup, out_dir: Path, duration_s: float, progress: bool, viewer: ViewProcess | None) -> DemoResult:
+    """Record the graph's run under ``sup`` and write the report (the rest of :func:`run_demo`)."""
+    from wiros.launch import forward_signals
+
     rec = Recorder(sim_time=True, status_topic=RECORDER_STATUS_TOPIC,
                    scene_clock=lambda: open_clock(plan.registry)).start()
     failure = None
@@ -83,8 +102,80 @@ def run_demo(scenario: str = "slam", *, duration_s: float | None = None, out: st
     summary = dict(analysis.summary, acceptance=[dict(zip(("criterion", "accepted", "this_run", "verdict"), row))
                                                  for row in analysis.acceptance],
                    fail_reasons=analysis.fail_reasons)
+    if viewer is not None:
+        summary["view"] = viewer.stop()
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return DemoResult(out_dir, report, analysis.summary, left, failure)
+
+
+class ViewProcess:
+    """``wiros view`` beside the demo: the scene's floor plan and truth (same seed and kidnap as the routers), the
+    epoch from the registry. It only subscribes: nothing in the graph waits for it or paces on it."""
+
+    def __init__(self, proc: subprocess.Popen | None, log: Path, url: str | None) -> None:
+        self.proc, self.log, self.url = proc, log, url
+        self.t0 = time.monotonic()
+        self.usage: dict | None = None
+
+    @classmethod
+    def start(cls, plan, seed: int, log: Path, port: int, timeout_s: float = 30.0) -> "ViewProcess":
+        """Start it and wait for its address (printed); a view that fails to start is reported, not fatal."""
+        from wiros.view.app import ADDRESS_PREFIX
+
+        log.parent.mkdir(parents=True, exist_ok=True)
+        args = [sys.executable, "-m", "wiros", "view", "--port", str(port), "--scene", str(plan.scene_path),
+                "--seed", str(seed), "--registry", str(plan.registry)]
+        if plan.kidnap is not None:
+            args += ["--kidnap", plan.kidnap.to_env()]
+        with open(log, "w") as out:
+            proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            text = log.read_text(errors="replace")
+            line = next((ln for ln in text.splitlines() if ln.startswith(ADDRESS_PREFIX)), None)
+            if line is not None:
+                url = line[len(ADDRESS_PREFIX):].split(" ", 1)[0]
+                print(f"wiros demo: live view at {url} (log {log})", flush=True)
+                return cls(proc, log, url)
+            if proc.poll() is not None:
+                why = (text.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
+                print(f"wiros demo: the live view did not start: {why}", flush=True)
+                return cls(None, log, None)
+            time.sleep(0.1)
+        print(f"wiros demo: the live view printed no address in {timeout_s:g} s (log {log}); going on without it",
+              flush=True)
+        cls(proc, log, None).stop()
+        return cls(None, log, None)
+
+    def stop(self) -> dict | None:
+        """Stop it (SIGINT, then SIGKILL); returns its CPU use, measured just before the stop (once)."""
+        if self.proc is None or self.usage is not None:
+            return self.usage
+        wall_s = time.monotonic() - self.t0
+        cpu_s = _cpu_s(self.proc.pid)
+        for sig in (signal.SIGINT, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            try:
+                os.killpg(self.proc.pid, sig)
+                self.proc.wait(5.0)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                pass
+        self.usage = {"url": self.url, "cpu_s": round(cpu_s, 2), "wall_s": round(wall_s, 1),
+                      "cpu_frac_of_core": round(cpu_s / wall_s, 3) if wall_s > 0 else None}
+        print(f"wiros demo: the live view used {cpu_s:.1f} s CPU in {wall_s:.0f} s "
+              f"({100 * cpu_s / max(wall_s, 1e-9):.1f}% of one core)", flush=True)
+        return self.usage
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a running process (Linux /proc; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
 
 
 def _dump_recording(r, run_dir: Path) -> None:
@@ -196,4 +287,4 @@ def _run_with_progress(sup, rec: Recorder, registry: Path, duration_s: float, pr
             bar.close()
 
 
-__all__ = ["DemoResult", "run_demo"]
+__all__ = ["DemoResult", "ViewProcess", "run_demo"]
