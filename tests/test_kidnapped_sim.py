@@ -90,3 +90,37 @@ def test_no_kidnap_no_alarm():
     r = track_batch(aps, b, LocalizerConfig())
     assert r.lost_times == [] and r.reinit_times == []
     assert np.median(np.linalg.norm(r.xy - truth_at(r.t), axis=1)) < 0.8
+
+
+def _inside_2sigma(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    z = np.einsum("ni,nij,nj->n", err, np.linalg.inv(cov), err)
+    return z <= 6.18                                   # chi-square, 2 dof, 2 sigma (95.45 %)
+
+
+def test_real_error_model_fixes_and_honest_covariances():
+    """Issue #15 on the bearing-level model of the real WiROS errors (per-link bias, heavy tail, errors persisting
+    over metres): snapshot fixes that average each AP's recent bearings without counting them as independent, and
+    covariances that hold the truth as often as they say (80-98 % inside 2 sigma). Before: snapshot medians
+    0.98 / 0.56 / 0.62 m, coverage 0.76 (snapshot) and 0.42 (track: the smoother counted every bearing as
+    independent)."""
+    from kidnapped.synthetic import make_run
+
+    from kidnapped.snapshot import snapshot_batch
+
+    cfg = LocalizerConfig()
+    snap_in, track_in, snap_med = [], [], []
+    for seed in (0, 1, 2):
+        r = make_run(seed, errors="wiros_real", t_kidnap_s=1e9)
+        ep = np.arange(2.0, 120.0, 0.5)
+        s = snapshot_batch(r.aps, r.bearings, ep, cfg)
+        ok = np.isfinite(s.xy[:, 0])
+        e = s.xy[ok] - r.truth_xy(ep[ok])
+        snap_med.append(float(np.median(np.linalg.norm(e, axis=1))))
+        snap_in.append(_inside_2sigma(e, s.cov[ok]))
+        tr = track_batch(r.aps, r.bearings, cfg)
+        m = tr.t > 5.0
+        track_in.append(_inside_2sigma(tr.xy[m] - r.truth_xy(tr.t[m]), tr.cov[m]))
+    assert max(snap_med) <= 0.85, snap_med              # measured 0.79 / 0.48 / 0.57
+    for name, inside in (("snapshot", snap_in), ("track", track_in)):
+        cover = float(np.mean(np.concatenate(inside)))
+        assert 0.80 <= cover <= 0.98, f"{name} 2-sigma coverage {cover:.2f}"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from wiros.errors import ParameterError
@@ -13,7 +13,7 @@ from wiros.mapping import dataclass_from_mapping
 class LocalizerConfig:
     # snapshot
     window_s: float = 3.0
-    per_ap: str = "latest"
+    per_ap: str = "all"
     max_per_ap: int = 16
     min_aps: int = 2
     robust: str = "cauchy"
@@ -25,8 +25,7 @@ class LocalizerConfig:
     region_margin_m: float = 3.0
     n_iter: int = 15
     speed_prior_m_s: float = 0.3
-    per_ap_weight: str = "each"
-    variance_factor: bool = False
+    per_ap_weight: str = "one"
     # track
     keyframe_s: float = 0.2
     lag_s: float = 3.0
@@ -43,19 +42,12 @@ class LocalizerConfig:
     adaptive_sigma: bool = False
     adaptive_window: int = 300
     track_cov_floor: str = "snapshot"
-    # link self-calibration (kidnapped.linkcal): per-AP AoA bias and noise scale learnt from the fixes
-    link_calibration: bool = False
-    link_bias_sigma_deg: float = 10.0
-    link_memory_s: float = 120.0
-    link_window: int = 200
-    link_scale: bool = True
-    link_min_fixes: int = 20
-    link_update_s: float = 0.5
-    link_max_age_s: float = 1.0
+    track_per_ap: str = "latest"
 
     def __post_init__(self) -> None:
-        if self.per_ap not in ("latest", "all"):
-            raise ParameterError(f"per_ap must be 'latest' or 'all', got {self.per_ap!r}")
+        for name in ("per_ap", "track_per_ap"):
+            if getattr(self, name) not in ("latest", "all"):
+                raise ParameterError(f"{name} must be 'latest' or 'all', got {getattr(self, name)!r}")
         if self.robust not in ("cauchy", "huber", "none"):
             raise ParameterError(f"robust must be cauchy, huber or none, got {self.robust!r}")
         if self.motion not in ("random_walk", "constant_velocity"):
@@ -73,6 +65,11 @@ class LocalizerConfig:
                 raise ParameterError(f"{name} must be positive, got {getattr(self, name)!r}")
         if self.min_aps < 2 or self.max_per_ap < 1:
             raise ParameterError("min_aps must be >= 2 and max_per_ap >= 1")
+
+    def track_snapshots(self) -> "LocalizerConfig":
+        """The config of the snapshot fixes track mode uses (start, re-start, lost check, covariance floor):
+        ``per_ap = track_per_ap``."""
+        return replace(self, per_ap=self.track_per_ap)
 
     @classmethod
     def from_dict(cls, data: dict | None) -> "LocalizerConfig":

@@ -46,6 +46,7 @@ class OnlineLocalizer:
         self.buf: deque = deque()                 # (t, ap, aoa, sigma), time order not guaranteed
         self.last: dict[int, tuple[int, float]] = {}
         self.tracker = TrackLocalizer(aps, self.cfg) if mode == "track" else None
+        self.snapshot_cfg = self.cfg.track_snapshots() if self.tracker is not None else self.cfg
         self.next_kf: float | None = None
         self.newest_t = -math.inf
         self.last_out_t = -math.inf
@@ -94,7 +95,7 @@ class OnlineLocalizer:
             while self.buf and self.buf[0][0] < t - max(cfg.window_s, cfg.keyframe_s) - 1.0:
                 self.buf.popleft()
             b = self._arrays(t)
-            snap = snapshot_batch(self.aps, b, np.array([t]), cfg)
+            snap = snapshot_batch(self.aps, b, np.array([t]), self.snapshot_cfg)
             ok = snap.n_aps[0] >= cfg.min_aps and np.all(np.isfinite(snap.xy[0]))
             if self.tracker is None:
                 if ok:
@@ -106,7 +107,8 @@ class OnlineLocalizer:
                 continue
             new = b.t > t - cfg.keyframe_s
             self.tracker.add_keyframe(t, b.ap_index[new], b.aoa_rad[new], b.sigma_rad[new],
-                                      snap.xy[0] if ok else None, float(snap.sigma_xy[0]))
+                                      snap.xy[0] if ok else None, float(snap.sigma_xy[0]),
+                                      snap.cov[0] if ok else None)
             if self.tracker.lost:
                 if self.status == "tracking":
                     self.status = "lost"

@@ -140,9 +140,14 @@ def _residuals(p, ap_xy, beta, mirror):
     return res, d, r2
 
 
-def solve_batch(ap_xy, beta, sigma, valid, starts, lo, hi, cfg: LocalizerConfig, mirror_beta=None, age=None):
+def solve_batch(ap_xy, beta, sigma, valid, starts, lo, hi, cfg: LocalizerConfig, mirror_beta=None, age=None,
+                share=None):
     """Robust IRLS from each start. ``ap_xy (N, K, 2)``, ``beta``/``sigma``/``valid``/``age`` ``(N, K)`` (world
     bearings; age in s), ``starts (N, S, 2)``. Returns ``xy (N, 2)``, ``cov (N, 2, 2)``, ``cost (N,)``.
+
+    ``share (N, K)``: the fraction of one independent bearing that a slot is worth (bearings of one AP within a
+    window share one bearing's information when their errors are correlated); it scales the weights and the cost,
+    not the robust kernel's argument.
 
     A held bearing of age ``a`` seen from range ``r`` gets ``σ² + (v a / r)²``: the robot may have moved ``v a``
     (``cfg.speed_prior_m_s``) since it was measured. ``r`` comes from the current iterate."""
@@ -153,6 +158,7 @@ def solve_batch(ap_xy, beta, sigma, valid, starts, lo, hi, cfg: LocalizerConfig,
     motion2 = ((cfg.speed_prior_m_s * (0.0 if age is None else age)) ** 2 * valid)[:, None]
     var0 = (sigma**2)[:, None]
     W0 = (valid / sigma**2)[:, None] * np.ones(p.shape[:2] + (1,))
+    sh = (np.ones_like(sigma) if share is None else share)[:, None]
     lam = np.full(p.shape[:2], 1e-3)
     cost = None
     for _ in range(cfg.n_iter):
@@ -160,16 +166,16 @@ def solve_batch(ap_xy, beta, sigma, valid, starts, lo, hi, cfg: LocalizerConfig,
         W0 = valid[:, None] / (var0 + motion2 / r2)
         z = res * np.sqrt(W0)
         rho, w = _rho_w(z, cfg)
-        cost = (rho * (W0 > 0)).sum(-1)
+        cost = (rho * sh * (W0 > 0)).sum(-1)
         J = np.stack([-d[..., 1], d[..., 0]], axis=-1) / r2[..., None]    # d res / d p
-        ww = (w * W0)[..., None]
+        ww = (w * W0 * sh)[..., None]
         H = np.einsum("...ki,...kj->...ij", J * ww, J)
         g = np.einsum("...ki,...k->...i", J * ww, res)
         H = H + (lam[..., None, None] + 1e-9) * np.eye(2) * (np.trace(H, axis1=-2, axis2=-1)[..., None, None] / 2 + 1e-9)
         step = -np.linalg.solve(H, g[..., None])[..., 0]
         p_new = np.clip(p + step, lo, hi)
         res_n, _, _ = _residuals(p_new, A_, B, M)
-        cost_n = (_rho_w(res_n * np.sqrt(W0), cfg)[0] * (W0 > 0)).sum(-1)
+        cost_n = (_rho_w(res_n * np.sqrt(W0), cfg)[0] * sh * (W0 > 0)).sum(-1)
         better = cost_n <= cost
         p = np.where(better[..., None], p_new, p)
         lam = np.where(better, lam * 0.3, lam * 10.0)
@@ -181,7 +187,8 @@ def solve_batch(ap_xy, beta, sigma, valid, starts, lo, hi, cfg: LocalizerConfig,
     Wf = (valid[:, None] / (var0 + motion2 / r2))[:, 0]
     J = (np.stack([-d[..., 1], d[..., 0]], axis=-1) / r2[..., None])[:, 0]
     _, w = _rho_w(res[:, 0] * np.sqrt(Wf), cfg)
-    H = np.einsum("nki,nkj->nij", J * (w * Wf)[..., None], J) + 1e-9 * np.eye(2)
+    shf = sh[:, 0]
+    H = np.einsum("nki,nkj->nij", J * (w * Wf * shf)[..., None], J) + 1e-9 * np.eye(2)
     cov = np.linalg.inv(H)
     nb = np.maximum(valid.sum(-1), 1)
     return xy, cov, cost[n, best] / nb
@@ -226,7 +233,13 @@ def _solve_rows(aps: list[AccessPoint], apk: np.ndarray, aoa: np.ndarray, sigma:
     sigma_eff = _effective_sigma(aoa, sigma, lin, cfg)
     beta_new = ap_yaw[None, :] + newest_aoa
     starts = _starts(np.broadcast_to(ap_xy_all, (len(beta_new),) + ap_xy_all.shape), beta_new, have, lo, hi)
-    return solve_batch(ap_xy_all[apk], beta, sigma_eff, valid, starts, lo, hi, cfg, mirror, age)
+    share = None
+    if cfg.per_ap_weight == "one":
+        # an AP's bearings in the window share one bearing's information: their errors persist for metres
+        onehot = (apk[..., None] == np.arange(len(aps))) & valid[..., None]            # (N, K, A)
+        n_per_ap = onehot.sum(1)                                                      # (N, A)
+        share = np.where(valid, 1.0 / np.maximum(np.take_along_axis(n_per_ap, apk, axis=1), 1), 0.0)
+    return solve_batch(ap_xy_all[apk], beta, sigma_eff, valid, starts, lo, hi, cfg, mirror, age, share=share)
 
 
 def snapshot_batch(aps: list[AccessPoint], b: BearingArrays, epochs: np.ndarray, cfg: LocalizerConfig,
@@ -234,17 +247,18 @@ def snapshot_batch(aps: list[AccessPoint], b: BearingArrays, epochs: np.ndarray,
     """Fixes at ``epochs`` (sorted times); epochs with fewer than ``cfg.min_aps`` APs in the window get NaN."""
     out = SnapshotResult.empty(epochs, np.zeros(len(epochs), dtype=int))
     for s in range(0, len(epochs), chunk):
-        ep = epochs[s:s + chunk]
+        e = min(s + chunk, len(epochs))
+        ep = epochs[s:e]
         apk, aoa, sigma, valid, newest, age = gather_windows(b, len(aps), ep, cfg)
         n_aps = (newest >= 0).sum(1)
-        out.n_aps[s:s + chunk] = n_aps
+        out.n_aps[s:e] = n_aps
         use = n_aps >= cfg.min_aps
         if not use.any():
             continue
         newest = newest[use]
         p, cov, c = _solve_rows(aps, apk[use], aoa[use], sigma[use], valid[use], b.aoa_rad[np.maximum(newest, 0)],
                                 newest >= 0, cfg, age[use])
-        out.store(np.arange(s, s + len(ep))[use], p, cov, c)
+        out.store(np.arange(s, e)[use], p, cov, c)
     return out
 
 

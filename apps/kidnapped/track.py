@@ -85,6 +85,9 @@ class TrackLocalizer:
         self.reinit_times: list[float] = []
         self.lost_times: list[float] = []
         self.kf: deque = deque()              # (t, k) of keyframes still inside the smoother window
+        # per keyframe: the snapshot fix's covariance there, added to what the smoother reports (see reported_cov)
+        self.cov_floor: dict[int, np.ndarray] = {}
+        self._floor = np.zeros((2, 2))
         self.k_first = 0                      # first keyframe of the current track segment
         # AP yaw calibration (rad) and its sigma, carried across re-starts
         self.ap_yaw = np.array([a.yaw_rad for a in aps], dtype=float)
@@ -158,9 +161,21 @@ class TrackLocalizer:
         self.xy = np.asarray(est.atPoint2(X(self.k)))
         self.cov = cov
         self.kf.append((t, self.k))
+        self.cov_floor[self.k] = self._floor
         while self.kf and self.kf[0][0] < t - 0.9 * self.cfg.lag_s:
-            self.kf.popleft()
+            self.cov_floor.pop(self.kf.popleft()[1], None)
         return True
+
+    def reported_cov(self, k: int | None = None, cov: np.ndarray | None = None) -> np.ndarray:
+        """The covariance to report for keyframe ``k`` (default the newest): the smoother's marginal plus, with
+        ``cfg.track_cov_floor == "snapshot"``, the snapshot fix's covariance at that keyframe. The smoother treats
+        every bearing as independent, but real AoA errors persist for metres and are biased per link: within the
+        lag they do not average, so the estimate is about as uncertain as one snapshot of one bearing per AP."""
+        k = self.k if k is None else k
+        base = self.cov if cov is None else cov
+        if self.cfg.track_cov_floor != "snapshot":
+            return base
+        return base + self.cov_floor.get(k, self._floor)
 
     def _save_ap_yaws(self) -> None:
         for i in range(len(self.aps)):
@@ -187,16 +202,21 @@ class TrackLocalizer:
         else:
             t_k, k = self.kf[0]
         if k == self.k:
-            return t_k, self.xy, self.cov
+            return t_k, self.xy, self.reported_cov()
         try:
-            return t_k, np.asarray(self.est.atPoint2(X(k))), np.asarray(self.smoother.marginalCovariance(X(k)))
+            return t_k, np.asarray(self.est.atPoint2(X(k))), \
+                self.reported_cov(k, np.asarray(self.smoother.marginalCovariance(X(k))))
         except RuntimeError:
-            return t_k, self.xy, self.cov
+            return t_k, self.xy, self.reported_cov()
 
     def add_keyframe(self, t: float, ap_index: np.ndarray, aoa_rad: np.ndarray, sigma_rad: np.ndarray,
-                     snapshot_xy: np.ndarray | None, snapshot_sigma: float) -> None:
-        """Close the keyframe at ``t`` with its new bearings; ``snapshot_xy`` is the snapshot fix at ``t`` (or None)."""
+                     snapshot_xy: np.ndarray | None, snapshot_sigma: float,
+                     snapshot_cov: np.ndarray | None = None) -> None:
+        """Close the keyframe at ``t`` with its new bearings; ``snapshot_xy`` is the snapshot fix at ``t`` (or None),
+        ``snapshot_cov`` its covariance (kept as the floor of the reported covariance, see :meth:`reported_cov`)."""
         cfg = self.cfg
+        if snapshot_cov is not None and np.all(np.isfinite(snapshot_cov)):
+            self._floor = np.asarray(snapshot_cov, dtype=float)
         if self.lost:
             if snapshot_xy is not None and np.all(np.isfinite(snapshot_xy)):
                 if self.t_last is not None:
@@ -280,7 +300,8 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig) 
     if len(b.t) == 0:
         return TrackResult(np.zeros(0), np.zeros((0, 2)), np.zeros(0))
     kf_times = np.arange(b.t[0] + cfg.keyframe_s, b.t[-1] + cfg.keyframe_s, cfg.keyframe_s)
-    snap = snapshot_batch(aps, b, kf_times, cfg)
+    snap = snapshot_batch(aps, b, kf_times, cfg.track_snapshots())
+    snap_cov = snap.cov
     tracker = TrackLocalizer(aps, cfg)
     bounds = np.searchsorted(b.t, kf_times, side="right")
     out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
@@ -291,14 +312,15 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig) 
         lo = hi
         sx = snap.xy[j] if snap.n_aps[j] >= cfg.min_aps else None
         was_lost = tracker.lost
-        tracker.add_keyframe(float(t), b.ap_index[sl], b.aoa_rad[sl], b.sigma_rad[sl], sx, float(snap.sigma_xy[j]))
+        tracker.add_keyframe(float(t), b.ap_index[sl], b.aoa_rad[sl], b.sigma_rad[sl], sx, float(snap.sigma_xy[j]),
+                             snap_cov[j] if sx is not None else None)
         if tracker.lost:
             continue
         if was_lost or cfg.output_lag_s <= 0:
-            out[float(t)] = (tracker.xy, tracker.cov)
+            out[float(t)] = (tracker.xy, tracker.reported_cov())
         else:
             # every keyframe gets its causal estimate now and its smoothed one once it is output_lag_s old
-            out.setdefault(float(t), (tracker.xy, tracker.cov))
+            out.setdefault(float(t), (tracker.xy, tracker.reported_cov()))
             r = tracker.lagged()
             if r is not None:
                 out[float(r[0])] = (r[1], r[2])

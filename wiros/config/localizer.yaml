@@ -3,8 +3,11 @@
 localizer:
   # --- snapshot mode (global fix, no prior) ---
   window_s: 3.0              # bearings older than this (s) are not used for a fix
-  per_ap: latest             # latest = sample-and-hold of each AP's newest bearing; all = every bearing in the window
+  per_ap: all                # all = each AP's newest bearings in the window (up to max_per_ap); latest = sample-and-hold
+                             #   of each AP's newest bearing (the former default; bench/RESULTS.md, issue #15)
   max_per_ap: 16             # cap on bearings per AP when per_ap = all
+  per_ap_weight: one         # one = an AP's bearings in the window share one bearing's information (real AoA errors
+                             #   persist for metres, so they do not average); each = every bearing counts fully
   min_aps: 2                 # a fix needs bearings from at least this many APs
   robust: cauchy             # cauchy | huber | none (kernel on whitened angular residuals)
   robust_k: 1.5              # kernel constant, in sigmas (snapshot)
@@ -28,6 +31,10 @@ localizer:
   output_lag_s: 1.0          # fixes are the smoothed estimate this long after their stamp (0 = causal/filtered);
                              #   the node publishes each pose once, output_lag_s late, stamped with its own time
   ap_yaw_sigma_deg: 10.0     # prior sigma on each AP's array yaw (self-calibrated online; kept across re-inits)
+  track_per_ap: latest       # per_ap of the snapshot fixes track mode starts, re-starts and checks itself with
+  track_cov_floor: snapshot  # snapshot = reported covariance = smoother's + the snapshot fix's there (the smoother
+                             #   counts every bearing as independent; none = the smoother's alone, 2-sigma coverage
+                             #   0.3-0.4 on the real-error model against 0.8-0.9)
   motion: random_walk        # random_walk | constant_velocity (CV measured worse on the real data)
   accel_sigma_m_s2: 0.2      # constant_velocity: velocity random walk, m/s per sqrt(s)
   adaptive_sigma: false      # scale each AP's sigma by its recent innovation spread (measured worse on real data)
