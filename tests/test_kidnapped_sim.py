@@ -124,3 +124,26 @@ def test_real_error_model_fixes_and_honest_covariances():
     for name, inside in (("snapshot", snap_in), ("track", track_in)):
         cover = float(np.mean(np.concatenate(inside)))
         assert 0.80 <= cover <= 0.98, f"{name} 2-sigma coverage {cover:.2f}"
+
+
+def test_a_biased_link_does_not_pull_the_fixes():
+    """Issue #15: one AP's bearings off by 8° for the whole run (a mis-surveyed yaw, or a reflection that persists)
+    must not pull the localizer past its targets: snapshot median <= 0.8 m, track median <= 0.6 m. Before (each AP's
+    latest bearing alone): snapshot 0.89 / 0.79 / 0.83 m on seeds 0-2 with the bias; now 0.46-0.49 m."""
+    from kidnapped.snapshot import snapshot_batch
+    from kidnapped.synthetic import make_run
+
+    cfg = LocalizerConfig()
+    for seed in (0, 1, 2):
+        r = make_run(seed, t_kidnap_s=1e9)
+        b = r.bearings
+        biased = BearingArrays(b.t, b.ap_index, np.where(b.ap_index == 0, b.aoa_rad + math.radians(8.0), b.aoa_rad),
+                               b.sigma_rad)
+        ep = np.arange(2.0, 120.0, 0.5)
+        s = snapshot_batch(r.aps, biased, ep, cfg)
+        ok = np.isfinite(s.xy[:, 0])
+        assert np.median(np.linalg.norm(s.xy[ok] - r.truth_xy(ep[ok]), axis=1)) <= 0.8
+        tr = track_batch(r.aps, biased, cfg)
+        m = tr.t > 5.0
+        assert np.median(np.linalg.norm(tr.xy[m] - r.truth_xy(tr.t[m]), axis=1)) <= 0.6
+        assert tr.lost_times == []
