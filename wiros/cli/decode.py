@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 from pathlib import Path
 
 from wiros.csi.chips import CHIPS
@@ -32,27 +34,47 @@ def _progress(total: int, desc: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if args.per_datagram:
+        return _run_per_datagram(args)
+    return _run_frames(args)
+
+
+def _run_per_datagram(args: argparse.Namespace) -> int:
+    """Validate every header first, then stream the CSI: each chunk is decoded and written while in the cache
+    (bench/RESULTS.md "Decoder throughput"). Imports only numpy, the decoder, the pcap reader and the writer."""
+    if "numpy" not in sys.modules:  # a fresh process: no linear algebra here, so no idle BLAS worker (~50 ms CPU)
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import numpy as np
+
+    from wiros.csi.errors import CaptureError
+    from wiros.csi.nexmon import validate_batch
+    from wiros.csi.pcap import read_udp
+    from wiros.npz import StreamedArray, save_npz
+
+    records = read_udp(args.capture, mapped=True)  # read once, by this process only
+    batches, drops = validate_batch(records, chip=args.chip, autoscale=args.autoscale)
+    if len(batches) > 1:
+        raise CaptureError(args.capture, f"mixed bandwidths (nfft {sorted(batches)}); decode them separately")
+    if not batches:
+        raise CaptureError(args.capture, f"no decodable nexmon datagrams (drops: {dict(drops) or 'none'})")
+    (b,) = batches.values()
+    src = b.src.astype(str) if args.rx_id is None else np.full(len(b), args.rx_id)
+    csi = StreamedArray((len(b), b.nfft), np.dtype(np.complex128), b.iter_csi())
+    save_npz(args.out, {"csi": csi, "core": b.core, "nss": b.nss, "seq": b.seq, "mac": b.mac.astype(str),
+                        "rssi": b.rssi_dbm, "chanspec": b.chanspec, "chan": b.chan, "bw": b.bw_mhz,
+                        "chip": b.chip.astype(str), "t": b.t, "src": src})
+    print(f"{args.capture}: {len(b)} datagrams -> {args.out}; dropped {sum(drops.values())} {dict(drops)}")
+    return 0
+
+
+def _run_frames(args: argparse.Namespace) -> int:
     import numpy as np
 
     from wiros.csi.capture import CaptureStats, iter_pcap_frames
     from wiros.csi.errors import CaptureError
-    from wiros.csi.nexmon import decode_batch
     from wiros.csi.pcap import read_udp
 
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    if args.per_datagram:
-        records = read_udp(args.capture)
-        batches, drops = decode_batch(records, chip=args.chip, autoscale=args.autoscale)
-        if len(batches) > 1:
-            raise CaptureError(args.capture, f"mixed bandwidths (nfft {sorted(batches)}); decode them separately")
-        if not batches:
-            raise CaptureError(args.capture, f"no decodable nexmon datagrams (drops: {dict(drops) or 'none'})")
-        (b,) = batches.values()
-        src = b.src.astype(str) if args.rx_id is None else np.full(len(b), args.rx_id)
-        np.savez(args.out, csi=b.csi, core=b.core, nss=b.nss, seq=b.seq, mac=b.mac.astype(str), rssi=b.rssi_dbm,
-                 chanspec=b.chanspec, chan=b.chan, bw=b.bw_mhz, chip=b.chip.astype(str), t=b.t, src=src)
-        print(f"{args.capture}: {len(b)} datagrams -> {args.out}; dropped {sum(drops.values())} {dict(drops)}")
-        return 0
     stats = CaptureStats()
     frames = []
     n_records = len(read_udp(args.capture))

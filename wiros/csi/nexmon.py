@@ -29,9 +29,10 @@ keeps phase but destroys inter-antenna amplitude ratios: use it only to compare 
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import TYPE_CHECKING
+from functools import lru_cache, partial
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -156,9 +157,26 @@ def core_stream(csiconf: int, chip: str) -> tuple[int, int]:
     return core, nss
 
 
-def unpack_words(words: np.ndarray, chip: str, autoscale: bool = False) -> np.ndarray:
-    """Decode CSI words ``(..., nfft)`` uint32 to complex128 (firmware order). Autoscale works per row."""
+def unpack_words(words: np.ndarray, chip: str, autoscale: bool = False, *,
+                 out: np.ndarray | None = None) -> np.ndarray:
+    """Decode CSI words ``(..., nfft)`` uint32 to complex128 (firmware order). Autoscale works per row.
+
+    ``out`` (complex128, the shape of ``words``) receives the result and is returned: callers decoding a long
+    capture in chunks reuse one buffer instead of allocating the whole array."""
     words = np.asarray(words, dtype=np.uint32)
+    if out is None and chip in _FLOAT_FORMAT and not autoscale:
+        return _unpack_float_lut(words, *_FLOAT_FORMAT[chip])
+    if out is None:
+        return _unpack_words(words, chip, autoscale)
+    if out.shape != words.shape or out.dtype != np.complex128 or not out.flags.c_contiguous:
+        raise ValueError(f"out is {out.dtype} {out.shape}, needs C-contiguous complex128 {words.shape}")
+    if chip in _FLOAT_FORMAT and not autoscale:
+        return _unpack_float_lut(words, *_FLOAT_FORMAT[chip], out=out)
+    out[...] = _unpack_words(words, chip, autoscale)
+    return out
+
+
+def _unpack_words(words: np.ndarray, chip: str, autoscale: bool) -> np.ndarray:
     if chip in ("43455c0", "4339"):
         pairs = words.view(np.int16).reshape(words.shape + (2,)).astype(np.float64)
         return pairs[..., 0] + 1j * pairs[..., 1]
@@ -210,32 +228,38 @@ def _float_table(nman: int, nexp: int) -> np.ndarray:
     return table
 
 
-_CHUNK_WORDS = 8192  # keeps the temporaries in cache: ~2x faster than whole-array passes
+_CHUNK_WORDS = 32768  # keeps the temporaries (512 KiB) in cache: ~2x faster than whole-array passes
 
 
-def _unpack_float_lut(words: np.ndarray, nman: int, nexp: int) -> np.ndarray:
+def _unpack_float_lut(words: np.ndarray, nman: int, nexp: int, out: np.ndarray | None = None) -> np.ndarray:
     table = _float_table(nman, nexp)
-    w = np.ascontiguousarray(words).view(np.int32).reshape(-1)
-    out = np.empty(w.size, dtype=np.complex128)
-    out_pairs = out.view(np.float64).reshape(-1, 2)
+    result = np.empty(np.shape(words), dtype=np.complex128) if out is None else out
+    w = np.asarray(words).view(np.int32)
+    # one long row when contiguous; else rows of the capture buffer (contiguous within, strided between: a view)
+    w = w.reshape(1, -1) if w.flags.c_contiguous else w.reshape(-1, w.shape[-1])
+    rows, cols = w.shape
+    out2 = result.reshape(rows, cols)  # a view: result is C-contiguous (unpack_words checks a caller's out)
     code_mask, exp_mask = (1 << nman) - 1, (1 << nexp) - 1
     if w.size <= 1024:  # one datagram (the streaming path): plain expressions beat the blocked loop
         exponent = (w & exp_mask) << nman
-        out.real = table[((w >> (nexp + nman)) & code_mask) | exponent]
-        out.imag = table[((w >> nexp) & code_mask) | exponent]
-        return out.reshape(np.shape(words))
-    n_chunk = min(_CHUNK_WORDS, w.size)
-    exponent, index, value = np.empty(n_chunk, np.int32), np.empty(n_chunk, np.int32), np.empty(n_chunk)
-    for start in range(0, w.size, _CHUNK_WORDS):
-        chunk = w[start:start + _CHUNK_WORDS]
-        n = chunk.size
-        e, i, v = exponent[:n], index[:n], value[:n]
-        np.left_shift(np.bitwise_and(chunk, exp_mask, out=e), nman, out=e)
-        for column, shift in ((0, nexp + nman), (1, nexp)):
-            np.bitwise_or(np.bitwise_and(np.right_shift(chunk, shift, out=i), code_mask, out=i), e, out=i)
-            np.take(table, i, out=v)
-            out_pairs[start:start + n, column] = v
-    return out.reshape(np.shape(words))
+        out2.real = table[((w >> (nexp + nman)) & code_mask) | exponent]
+        out2.imag = table[((w >> nexp) & code_mask) | exponent]
+        return result
+    out_pairs = out2.view(np.float64).reshape(rows, cols, 2)
+    block_rows, block_cols = max(1, _CHUNK_WORDS // cols), min(cols, _CHUNK_WORDS)
+    shape = (min(block_rows, rows), block_cols)
+    exponent, index, value = np.empty(shape, np.int32), np.empty(shape, np.int32), np.empty(shape)
+    for r0 in range(0, rows, block_rows):
+        for c0 in range(0, cols, block_cols):
+            chunk = w[r0:r0 + block_rows, c0:c0 + block_cols]
+            nr, nc = chunk.shape
+            e, i, v = exponent[:nr, :nc], index[:nr, :nc], value[:nr, :nc]
+            np.left_shift(np.bitwise_and(chunk, exp_mask, out=e), nman, out=e)
+            for column, shift in ((0, nexp + nman), (1, nexp)):
+                np.bitwise_or(np.bitwise_and(np.right_shift(chunk, shift, out=i), code_mask, out=i), e, out=i)
+                np.take(table, i, out=v, mode="clip")  # indices are in range by construction; "raise" copies out
+                out_pairs[r0:r0 + nr, c0:c0 + nc, column] = v
+    return result
 
 
 def decode_datagram(payload: bytes | memoryview, *, chip: str | None = None, autoscale: bool = False,
@@ -334,14 +358,76 @@ _HDR_DTYPE = np.dtype([("m0", "u1"), ("m1", "u1"), ("rssi", "i1"), ("fc", "u1"),
                        ("csiconf", "<u2"), ("chanspec", "<u2"), ("chip", "<u2")])
 
 
+@dataclass
+class PackedBatch:
+    """Validated datagrams of one bandwidth whose CSI is still packed: every column of :class:`DatagramBatch` but
+    ``csi``, which :meth:`unpack` (all rows) or :meth:`iter_csi` (in chunks, one reused buffer) decode on demand."""
+
+    t: np.ndarray
+    src: np.ndarray          # str
+    mac: np.ndarray          # str
+    seq: np.ndarray
+    core: np.ndarray
+    nss: np.ndarray
+    chanspec: np.ndarray
+    chan: np.ndarray
+    bw_mhz: np.ndarray
+    chip: np.ndarray         # str
+    rssi_dbm: np.ndarray     # float, NaN = not carried
+    fc: np.ndarray
+    nfft: int
+    autoscale: bool
+    chip_names: tuple[str, ...]  # the distinct values of ``chip``
+    index: np.ndarray        # each row's position in the decoded input
+    gather: Callable[[np.ndarray], np.ndarray]  # input positions -> their CSI words, (k, nfft) uint32
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def csi(self, start: int = 0, stop: int | None = None, *, out: np.ndarray | None = None) -> np.ndarray:
+        """CSI of rows ``start:stop``, (rows, nfft) complex128 firmware order, written into ``out`` if given."""
+        rows = slice(start, len(self) if stop is None else stop)
+        words = self.gather(self.index[rows])
+        if len(self.chip_names) == 1:
+            return unpack_words(words, self.chip_names[0], self.autoscale, out=out)
+        csi = np.empty(words.shape, dtype=np.complex128) if out is None else out
+        chips = self.chip[rows]
+        for name in self.chip_names:
+            sel = chips == name
+            csi[sel] = unpack_words(words[sel], name, self.autoscale)
+        return csi
+
+    def iter_csi(self, rows_per_chunk: int = 512) -> Iterator[np.ndarray]:
+        """The CSI of every row, ``rows_per_chunk`` rows at a time. Each chunk is a view of ONE buffer that the
+        next chunk overwrites: use (or copy) it before advancing."""
+        buffer = np.empty((min(rows_per_chunk, len(self)), self.nfft), dtype=np.complex128)
+        for start in range(0, len(self), rows_per_chunk):
+            stop = min(start + rows_per_chunk, len(self))
+            yield self.csi(start, stop, out=buffer[:stop - start])
+
+    def unpack(self) -> DatagramBatch:
+        """The :class:`DatagramBatch` of these rows, CSI decoded."""
+        return DatagramBatch(self.t, self.src, self.mac, self.seq, self.core, self.nss, self.chanspec, self.chan,
+                             self.bw_mhz, self.chip, self.rssi_dbm, self.fc, self.csi())
+
+
 def decode_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = None, src: list[str] | None = None,
                  *, chip: str | None = None, autoscale: bool = False
                  ) -> tuple[dict[int, DatagramBatch], dict[str, int]]:
     """Decode many payloads at once: a list of ``bytes`` (with optional times and sources) or the
     :class:`~wiros.csi.pcap.UdpRecords` of a capture. Returns ``({nfft: batch}, drops_by_reason)``; row order within
     a batch follows the input order. Datagrams are validated exactly as :func:`decode_datagram` does."""
+    packed, drops = validate_batch(payloads, t, src, chip=chip, autoscale=autoscale)
+    return {nfft: batch.unpack() for nfft, batch in packed.items()}, drops
+
+
+def validate_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = None, src: list[str] | None = None,
+                   *, chip: str | None = None, autoscale: bool = False
+                   ) -> tuple[dict[int, PackedBatch], dict[str, int]]:
+    """:func:`decode_batch` without decoding the CSI: the headers are parsed and validated (same drops), the CSI
+    words stay in ``payloads`` until the returned batches unpack them. ``payloads`` must outlive the batches."""
     if hasattr(payloads, "rows"):  # UdpRecords: gather straight from the capture buffer
-        records = payloads
+        records = cast("UdpRecords", payloads)
         n = len(records)
         t, src_arr, lengths = records.t, np.asarray(records.src, dtype=object), records.length
 
@@ -357,22 +443,22 @@ def decode_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = No
             joined = np.frombuffer(b"".join(payloads[i][skip:skip + width] for i in idx), dtype=np.uint8)
             return joined.reshape(idx.size, width)
     drops: dict[str, int] = {}
-    out: dict[int, DatagramBatch] = {}
+    out: dict[int, PackedBatch] = {}
 
-    def drop(reason: str, count: int) -> None:
+    def drop(reason: str, count: int | np.integer) -> None:
         if count:
             drops[reason] = drops.get(reason, 0) + int(count)
 
     drop(TruncatedDatagram.reason, np.count_nonzero(lengths < HEADER_BYTES + 256))
     drop(OversizedDatagram.reason, np.count_nonzero(lengths > MAX_PAYLOAD_BYTES))
-    for length in np.unique(lengths[(lengths >= HEADER_BYTES + 256) & (lengths <= MAX_PAYLOAD_BYTES)]):
+    for length in _distinct(lengths[(lengths >= HEADER_BYTES + 256) & (lengths <= MAX_PAYLOAD_BYTES)]):
         idx = np.flatnonzero(lengths == length)
         hdr = gather(idx, HEADER_BYTES).view(_HDR_DTYPE)[:, 0]
         ok = (hdr["m0"] == 0x11) & (hdr["m1"] == 0x11)
         drop(BadMagic.reason, np.count_nonzero(~ok))
         bw = np.zeros(idx.size, dtype=np.int64)
         chan = np.zeros(idx.size, dtype=np.int64)
-        for value in np.unique(hdr["chanspec"][ok]):
+        for value in _distinct(hdr["chanspec"][ok]):
             rows = ok & (hdr["chanspec"] == value)
             try:
                 cs = decode_chanspec(int(value))
@@ -387,7 +473,7 @@ def decode_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = No
         drop(LengthMismatch.reason, np.count_nonzero(ok & ~fits))
         ok &= fits
         chips = np.empty(idx.size, dtype=object)
-        for value in np.unique(hdr["chip"][ok]):
+        for value in _distinct(hdr["chip"][ok]):
             rows = ok & (hdr["chip"] == value)
             try:
                 chips[rows] = chip_name(int(value), chip)
@@ -403,29 +489,32 @@ def decode_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = No
         if not ok.any():
             continue
         rows = np.flatnonzero(ok)
-        words = gather(idx[rows], int(length) - HEADER_BYTES, HEADER_BYTES).view("<u4")
-        names = np.unique(chips[rows])
-        if names.size == 1:
-            csi = unpack_words(words, str(names[0]), autoscale)
-        else:
-            csi = np.empty(words.shape, dtype=np.complex128)
-            for name in names:
-                sel = chips[rows] == name
-                csi[sel] = unpack_words(words[sel], str(name), autoscale)
+        chip_names = tuple(sorted({chip_name(int(v), chip) for v in _distinct(hdr["chip"][rows])}))
         h = hdr[rows]
         new_format = ~((h["rssi"] == 0x11) & (h["fc"] == 0x11))
-        unique_macs, mac_index = np.unique(h["mac"], return_inverse=True)
-        macs = np.array([mac_to_str(bytes(m)) for m in unique_macs], dtype=object)[mac_index]
-        batch = DatagramBatch(t[idx[rows]], src_arr[idx[rows]], macs, h["seq"].astype(np.int64),
-                              core[rows], nss[rows], h["chanspec"].astype(np.int64), chan[rows], bw[rows],
-                              chips[rows], np.where(new_format, h["rssi"].astype(float), np.nan),
-                              h["fc"].astype(np.int64), csi)
-        nfft = words.shape[1]
-        out[nfft] = batch if nfft not in out else _concat(out[nfft], batch)
+        unique_macs, mac_index = np.unique(_mac_keys(h["mac"]), return_inverse=True)
+        macs = np.array([mac_to_str(int(m).to_bytes(8, "little")[:6]) for m in unique_macs], dtype=object)[mac_index]
+        # a valid row's length fixes its nfft (18 + 4 * nfft bytes), so each nfft comes from one length only
+        out[words_per_row] = PackedBatch(
+            t[idx[rows]], src_arr[idx[rows]], macs, h["seq"].astype(np.int64), core[rows], nss[rows],
+            h["chanspec"].astype(np.int64), chan[rows], bw[rows], chips[rows],
+            np.where(new_format, h["rssi"].astype(float), np.nan), h["fc"].astype(np.int64), words_per_row,
+            autoscale, chip_names, idx[rows], partial(_gather_words, gather, words_per_row))
     return out, drops
 
 
-def _concat(a: DatagramBatch, b: DatagramBatch) -> DatagramBatch:
-    merged = DatagramBatch(*(np.concatenate([getattr(a, f), getattr(b, f)]) for f in DatagramBatch.__dataclass_fields__))
-    order = np.argsort(merged.t, kind="stable")
-    return DatagramBatch(*(getattr(merged, f)[order] for f in DatagramBatch.__dataclass_fields__))
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """Sorted distinct values of small non-negative integers (lengths, chanspecs, chip ids). ``np.unique`` would
+    do, but in numpy 2 it imports numpy.ma (~30 ms of a ~0.8 s ``wiros decode``)."""
+    return np.flatnonzero(np.bincount(values.astype(np.intp, copy=False)))
+
+
+def _mac_keys(macs: np.ndarray) -> np.ndarray:
+    """6-byte MAC fields as uint64 keys (little-endian, zero-padded): an integer sort instead of a bytes sort."""
+    keys = np.zeros(macs.shape[0], dtype="<u8")
+    keys.view(np.uint8).reshape(-1, 8)[:, :6] = np.ascontiguousarray(macs).view(np.uint8).reshape(-1, 6)
+    return keys
+
+
+def _gather_words(gather: Callable[..., np.ndarray], nfft: int, index: np.ndarray) -> np.ndarray:
+    return gather(index, 4 * nfft, HEADER_BYTES).view("<u4")

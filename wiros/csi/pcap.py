@@ -8,6 +8,8 @@ the file buffer until someone asks for ``bytes``.
 
 from __future__ import annotations
 
+import mmap
+import os
 import struct
 from dataclasses import dataclass
 from functools import cached_property
@@ -47,9 +49,18 @@ class UdpRecords:
         return [data[o:o + n] for o, n in zip(self.offset.tolist(), self.length.tolist())]
 
     def rows(self, index: np.ndarray, width: int, skip: int = 0) -> np.ndarray:
-        """Bytes ``skip:skip + width`` of payloads ``index`` as a contiguous (len(index), width) uint8 array."""
+        """Bytes ``skip:skip + width`` of payloads ``index`` as a read-only (len(index), width) uint8 array: a view
+        of the buffer when those payloads are evenly spaced in it (the usual capture: one record size), else a copy.
+        Each row is contiguous either way."""
         windows = np.lib.stride_tricks.sliding_window_view(self.buffer, width)  # a view: row i = buffer[i:i+width]
-        return windows[self.offset[index] + skip]
+        starts = self.offset[index] + skip
+        if starts.size > 1:
+            step = int(starts[1] - starts[0])
+            if step > 0 and starts[-1] - starts[0] == step * (starts.size - 1) and (np.diff(starts) == step).all():
+                return windows[int(starts[0])::step][:starts.size]
+        copy = windows[starts]
+        copy.setflags(write=False)
+        return copy
 
 
 def _walk_pcap(data: memoryview, path: Path, endian: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -166,11 +177,16 @@ def _l3_offsets(buf: np.ndarray, start: np.ndarray, length: np.ndarray, links: n
     return l3
 
 
-def read_udp(path: str | Path, port: int | None = NEXMON_UDP_PORT) -> UdpRecords:
-    """Read every IPv4/UDP payload to ``port`` (``None``: any port) from a pcap or pcapng file."""
+def read_udp(path: str | Path, port: int | None = NEXMON_UDP_PORT, *, mapped: bool = False) -> UdpRecords:
+    """Read every IPv4/UDP payload to ``port`` (``None``: any port) from a pcap or pcapng file.
+
+    ``mapped=True`` maps a regular file into memory instead of copying it (~50 ms less for a 100 MB capture). The
+    records then read the file itself: truncating it while they are in use kills the process (SIGBUS), so only a
+    short-lived reader (``wiros decode``) asks for it; appending, as a running capture does, is harmless."""
     path = Path(path)
     try:
-        raw_bytes = path.read_bytes()
+        mapping = _map(path) if mapped else None
+        raw_bytes: bytes | mmap.mmap = path.read_bytes() if mapping is None else mapping
     except OSError as exc:
         raise CaptureError(path, f"cannot open: {exc.strerror or exc}") from exc
     data = memoryview(raw_bytes)
@@ -215,6 +231,17 @@ def read_udp(path: str | Path, port: int | None = NEXMON_UDP_PORT) -> UdpRecords
                      dtype=object)
     return UdpRecords(t[index], names[inverse] if index.size else np.array([], dtype=object), buf,
                       udp[index] + 8, ulen[index] - 8, length[index], int(start.size - index.size))
+
+
+def _map(path: Path) -> mmap.mmap | None:
+    """A read-only map of ``path``; None for what is not mapped (missing, empty, not a regular file: those are
+    read, so they fail or succeed exactly as without mapping)."""
+    if not path.is_file():
+        return None
+    with path.open("rb") as f:
+        if os.fstat(f.fileno()).st_size == 0:
+            return None
+        return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
 
 
 def write_pcap(path: str | Path, records: list[tuple[float, bytes]], *, src_ip: str = "10.10.10.10",
