@@ -7,7 +7,7 @@ STAMPS   := $(VENV)/.wiros-stamps
 MSG_PKG  := msgs/rf_msgs
 MSG_SRCS := $(shell find $(MSG_PKG) -type f -not -name '*~' 2>/dev/null)
 
-.PHONY: setup sysdeps venv deps msgs ament sshd chromium test test-under-load lint demo clean-stamps
+.PHONY: setup sysdeps venv deps msgs ament sshd chromium test test-under-load lint typecheck demo clean-stamps
 .DEFAULT_GOAL := setup
 # the steps build on each other (sysdeps before the venv, deps before msgs); keep them in order under -j
 .NOTPARALLEL:
@@ -59,7 +59,7 @@ chromium:
 	    echo "chromium: missing and not root (or no apt-get); skipping, the browser test of wiros view will skip"; \
 	fi
 
-test: setup lint
+test: setup lint typecheck
 	WIROS_SETUP_DONE=$$(date +%s) VENV=$(abspath $(VENV)) tools/run_tests.sh $(PYTEST_ARGS)
 
 # the suite three times in a row while a CPU hog holds one core (issue #19); logs in out/test-under-load/
@@ -69,6 +69,10 @@ test-under-load: setup lint
 # ruff, configured in pyproject.toml ([tool.ruff]); a finding fails `make test`
 lint: deps
 	$(VENV)/bin/ruff check .
+
+# mypy, configured in pyproject.toml ([tool.mypy]: wiros and the three apps); a finding fails `make test`
+typecheck: deps
+	$(VENV)/bin/mypy
 
 # The main demo: set up (idempotent), then the live end-to-end run on loopback -> out/slam/report.html.
 # DEMO_ARGS, e.g. `make demo DEMO_ARGS="--quick"` or `DEMO_ARGS="office --duration 30"` (scenarios: wiros/config/demo_*.yaml).

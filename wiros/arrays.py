@@ -24,9 +24,11 @@ estimated on the chains the array lists (:meth:`ArrayGeometry.usable_chains`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -44,7 +46,12 @@ class ArrayGeometry:
 
     name: str
     positions_m: np.ndarray = field(repr=False)
-    chains: tuple[int, ...] | None = None
+    # the constructor takes None (the default: chains 0..n-1) or any sequence of ints; __post_init__ always stores a
+    # tuple, which mypy cannot see from a dataclass field, hence the constructor signature spelled out for it below
+    chains: tuple[int, ...] = None  # type: ignore[assignment]
+
+    if TYPE_CHECKING:
+        def __init__(self, name: str, positions_m: np.ndarray, chains: Sequence[int] | None = None) -> None: ...
 
     def __post_init__(self) -> None:
         pos = np.asarray(self.positions_m, dtype=float)
@@ -57,10 +64,14 @@ class ArrayGeometry:
             raise ParameterError(f"array {self.name!r}: chains {list(chains)} must list {pos.shape[0]} distinct "
                                  f"non-negative CSI chain indices, one per row of positions_m")
         object.__setattr__(self, "chains", chains)
-        lut = np.full(max(chains) + 1, -1, dtype=int)
-        lut[list(chains)] = np.arange(len(chains))
+
+    @cached_property
+    def _row_of_chain(self) -> np.ndarray:
+        """Row of each CSI chain index (-1 where the array has no antenna on that chain)."""
+        lut = np.full(max(self.chains) + 1, -1, dtype=int)
+        lut[list(self.chains)] = np.arange(len(self.chains))
         lut.setflags(write=False)
-        object.__setattr__(self, "_row_of_chain", lut)
+        return lut
 
     @property
     def n_antennas(self) -> int:

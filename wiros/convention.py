@@ -23,15 +23,26 @@ half-plane ``θ ∈ [−π/2, π/2]`` (its front, +x) and reports angles there (
 
 from __future__ import annotations
 
+from typing import overload
+
 import numpy as np
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
 
+@overload
+def wrap_angle(angle_rad: float) -> float: ...
+@overload
+def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray | float: ...
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to ``[−π, π)``."""
+    """Wrap angles to ``[−π, π)`` (a scalar or a 0-d array gives a float)."""
     wrapped = (np.asarray(angle_rad) + np.pi) % (2.0 * np.pi) - np.pi
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
+
+
+def wrap_angle_array(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Wrap angles to ``[−π, π)``, always as an array (for array arithmetic, where a float would not do)."""
+    return (np.asarray(angle_rad, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def world_bearing(array_yaw_rad: np.ndarray | float, local_bearing_rad: np.ndarray | float) -> np.ndarray | float:
@@ -39,7 +50,8 @@ def world_bearing(array_yaw_rad: np.ndarray | float, local_bearing_rad: np.ndarr
     return wrap_angle(np.asarray(array_yaw_rad) + np.asarray(local_bearing_rad))
 
 
-def local_bearing(array_xy: np.ndarray, array_yaw_rad: float, target_xy: np.ndarray) -> np.ndarray | float:
+def local_bearing(array_xy: np.ndarray, array_yaw_rad: np.ndarray | float, target_xy: np.ndarray
+                  ) -> np.ndarray | float:
     """Geometric local bearing from an array at ``array_xy`` with yaw ``array_yaw_rad`` toward ``target_xy``.
 
     ``target_xy`` may be (2,) or (N, 2); the result is a float or an (N,) array, wrapped to ``[−π, π)``.
@@ -48,6 +60,10 @@ def local_bearing(array_xy: np.ndarray, array_yaw_rad: float, target_xy: np.ndar
     return wrap_angle(np.arctan2(d[..., 1], d[..., 0]) - array_yaw_rad)
 
 
+@overload
+def fold_to_front(angle_rad: float) -> float: ...
+@overload
+def fold_to_front(angle_rad: np.ndarray | float) -> np.ndarray | float: ...
 def fold_to_front(angle_rad: np.ndarray | float) -> np.ndarray | float:
     """Map ``θ`` to the twin in ``[−π/2, π/2]`` that a y-axis linear array reports (``θ ≡ π − θ``)."""
     a = np.asarray(wrap_angle(angle_rad), dtype=float)

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wiros.convention import wrap_angle_array
+
 from wiros.bearing.types import Bearing
 from wiros.errors import ParameterError
 from wiros.poses import interpolate_poses as interp_track
@@ -111,13 +113,9 @@ def distance_travelled_m(poses: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.interp(np.asarray(t, dtype=float), poses[:, 0], np.r_[0.0, np.cumsum(step)])
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def _robust_cost(p, origins, world, sigma, k):
     d = p[None, :] - origins
-    res = (np.arctan2(d[:, 1], d[:, 0]) - world + np.pi) % (2 * np.pi) - np.pi
+    res = wrap_angle_array(np.arctan2(d[:, 1], d[:, 0]) - world)
     z = res / sigma
     return float(np.sum(np.log1p((z / k) ** 2)))
 
@@ -156,7 +154,7 @@ def central_spread_rad(angles: np.ndarray, trim: float = _PARALLAX_TRIM) -> floa
     c, s = np.cos(a).sum(), np.sin(a).sum()
     if math.hypot(c, s) < 1e-9 * len(a):
         return circular_spread_rad(a)
-    rel = _wrap(a - math.atan2(s, c))
+    rel = wrap_angle_array(a - math.atan2(s, c))
     lo, hi = np.quantile(rel, [trim, 1.0 - trim])
     return float(hi - lo)
 
@@ -248,7 +246,7 @@ def _fit(origins: np.ndarray, world: np.ndarray, sigma_rep: np.ndarray, dist: np
         d = th[None, :2] - origins
         r2 = np.maximum(d[:, 0] ** 2 + d[:, 1] ** 2, 1e-12)
         pred = np.arctan2(d[:, 1], d[:, 0]) + (th[2] if estimate_bias else 0.0)
-        e = _wrap(pred - world)
+        e = wrap_angle_array(pred - world)
         sig = np.sqrt(np.maximum(scale * sigma_rep, floor) ** 2 + cfg.pose_sigma_m ** 2 / r2)
         jac = np.stack([-d[:, 1] / r2, d[:, 0] / r2, np.ones(len(e))], 1)[:, :n_par]
         return e, sig, jac

@@ -25,8 +25,12 @@ class AccessPoint:
 def load_aps(path: str | Path) -> list[AccessPoint]:
     """Read the APS YAML (:mod:`wiros.aps`); every AP needs a position and yaw_deg. An AP without an array is
     treated as a linear array (mirror-ambiguous), the conservative choice."""
-    return [AccessPoint(e.id, e.rx_id, e.mac, e.xy_m, e.yaw_rad, True if e.array is None else e.array.is_linear)
-            for e in read_aps_yaml(path, require_pose=True)]
+    out = []
+    for e in read_aps_yaml(path, require_pose=True):
+        assert e.xy_m is not None and e.yaw_rad is not None      # require_pose guarantees them
+        out.append(AccessPoint(e.id, e.rx_id, e.mac, e.xy_m, e.yaw_rad,
+                               True if e.array is None else e.array.is_linear))
+    return out
 
 
 def write_aps(path: str | Path, aps: list[AccessPoint], array: str = "rtac86u_ula") -> None:

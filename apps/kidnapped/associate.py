@@ -127,7 +127,8 @@ def associate(bearings: list[Bearing], aps: list[AccessPoint], robot_id: str | N
     return _group_seq(ap_side(bearings, aps, robot_id), seq_time_tolerance_s)
 
 
-def transmission_arrays(transmissions: list[Transmission], n_aps: int):
+def transmission_arrays(transmissions: list[Transmission], n_aps: int
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Padded rows for :func:`kidnapped.snapshot.snapshot_rows`: ``t (N,)``, ``aoa_rad``, ``sigma_rad``, ``valid``
     ``(N, n_aps)`` with column ``a`` = AP ``a``."""
     N = len(transmissions)

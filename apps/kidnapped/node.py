@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                 self.create_subscription(BearingEstimate, topic, self.on_estimate, 500)
             for topic in up:
                 self.create_subscription(UpstreamBearing, topic, self.on_upstream, 500)
-            self.last_status = None
+            self.last_status: str | None = None
             self.create_timer(float(node_d["status_period_s"]), self.publish_status)
             self.get_logger().info(f"{NODE_NAME}: {node_d['mode']} mode, {len(self.aps)} APs, bearings {topics}, "
                                    f"upstream {up} -> {node_d['pose_topic']}")

@@ -23,9 +23,11 @@ Linear arrays: ``sigma`` grows toward endfire (``σ / max(cos θ, cos_floor)``, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from wiros.convention import wrap_angle_array
 
 from kidnapped.aps import AccessPoint
 from kidnapped.config import LocalizerConfig
@@ -51,9 +53,9 @@ class SnapshotResult:
     sigma_xy: np.ndarray
     n_aps: np.ndarray
     cost: np.ndarray
-    cov_xx: np.ndarray | None = None
-    cov_xy: np.ndarray | None = None
-    cov_yy: np.ndarray | None = None
+    cov_xx: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cov_xy: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    cov_yy: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @classmethod
     def empty(cls, t: np.ndarray, n_aps: np.ndarray) -> "SnapshotResult":
@@ -73,10 +75,6 @@ class SnapshotResult:
     def cov(self) -> np.ndarray:
         """Covariances as ``(N, 2, 2)`` (m²)."""
         return np.stack([np.stack([self.cov_xx, self.cov_xy], -1), np.stack([self.cov_xy, self.cov_yy], -1)], -2)
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def region_of(aps: list[AccessPoint], margin_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -133,9 +131,9 @@ def _residuals(p, ap_xy, beta, mirror):
     d = p[..., None, :] - ap_xy                                          # (N, S, K, 2)
     r2 = np.maximum(np.einsum("...i,...i->...", d, d), 1e-6)
     ang = np.arctan2(d[..., 1], d[..., 0])
-    res = _wrap(ang - beta)
+    res = wrap_angle_array(ang - beta)
     if mirror is not None:
-        twin = _wrap(ang - mirror)
+        twin = wrap_angle_array(ang - mirror)
         res = np.where(np.abs(twin) < np.abs(res), twin, res)
     return res, d, r2
 
@@ -160,7 +158,7 @@ def solve_batch(ap_xy, beta, sigma, valid, starts, lo, hi, cfg: LocalizerConfig,
     W0 = (valid / sigma**2)[:, None] * np.ones(p.shape[:2] + (1,))
     sh = (np.ones_like(sigma) if share is None else share)[:, None]
     lam = np.full(p.shape[:2], 1e-3)
-    cost = None
+    cost = np.full(p.shape[:2], np.inf)
     for _ in range(cfg.n_iter):
         res, d, r2 = _residuals(p, A_, B, M)
         W0 = valid[:, None] / (var0 + motion2 / r2)

@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 
 from wiros.convention import local_bearing, wrap_angle
+from wiros.errors import ParameterError
 from wiros.sim.motion import waypoint_trajectory
 from wiros.sim.scene import Scene
 
@@ -59,6 +60,8 @@ def make_run(seed: int, *, errors: object = HEAVY_TAILED, duration_s: float = 12
     half a loop later (a teleport of several metres). ``t_kidnap_s >= duration_s``: no kidnap."""
     sc = Scene.load(scene)
     spec = sc.robots[0].trajectory
+    if spec is None:
+        raise ParameterError(f"scene {sc.name!r}: its robot has no trajectory")
     speed = float(spec["speed_mps"])
     traj = waypoint_trajectory(np.asarray(spec["points"], float), speed, 2 * duration_s, loop=True)
     shift_s = traj.length_m / speed / 2.0 / 2.0

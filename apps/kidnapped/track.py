@@ -173,6 +173,7 @@ class TrackLocalizer:
         lag they do not average, so the estimate is about as uncertain as one snapshot of one bearing per AP."""
         k = self.k if k is None else k
         base = self.cov if cov is None else cov
+        assert base is not None, "no covariance before the first keyframe"
         if self.cfg.track_cov_floor != "snapshot":
             return base
         return base + self.cov_floor.get(k, self._floor)
@@ -191,7 +192,7 @@ class TrackLocalizer:
     def lagged(self) -> tuple[float, np.ndarray, np.ndarray] | None:
         """``(t, xy, cov)`` of the newest keyframe at least ``output_lag_s`` old, from the current smoothed estimate
         (the newest keyframe when the lag is 0 or the segment is younger than the lag); None when lost."""
-        if self.lost or self.xy is None:
+        if self.lost or self.xy is None or self.t_last is None:
             return None
         target = self.t_last - self.cfg.output_lag_s
         t_k, k = self.kf[-1]
@@ -223,6 +224,7 @@ class TrackLocalizer:
                     self.reinit_times.append(t)
                 self._reset(t, snapshot_xy, snapshot_sigma)
             return
+        assert self.t_last is not None and self.xy is not None and self.cov is not None   # set by _reset
         dt = max(t - self.t_last, 1e-3)
         prev = self.k
         self.k += 1
@@ -316,6 +318,7 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig) 
                              snap_cov[j] if sx is not None else None)
         if tracker.lost:
             continue
+        assert tracker.xy is not None                  # not lost: a keyframe was solved
         if was_lost or cfg.output_lag_s <= 0:
             out[float(t)] = (tracker.xy, tracker.reported_cov())
         else:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiros.bearing.types import Bearing
-from wiros.convention import fold_to_front, local_bearing, wrap_angle
+from wiros.convention import fold_to_front, local_bearing, wrap_angle, wrap_angle_array
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, waypoint_trajectory
 
 from .backend import ApSpec
@@ -79,6 +79,7 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
     sig = float(np.deg2rad(reported_sigma_deg))
     rho = float(np.exp(-1.0 / (ping_hz * error_corr_time_s))) if error_corr_time_s > 0 else 0.0
     for j, ap in enumerate(aps):
+        assert ap.xy_m is not None and ap.yaw_rad is not None      # the synthetic APs are surveyed
         t_ping = np.arange(truth.t[0] + rng.uniform(0, 1 / ping_hz), truth.t[-1], 1.0 / ping_hz)
         p = truth.pose_at(t_ping)
         rng_m = np.hypot(p[:, 0] - ap.xy_m[0], p[:, 1] - ap.xy_m[1])
@@ -88,12 +89,12 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
         rssi = -40.0 - 25.0 * np.log10(np.maximum(rng_m, 1.0)) + 3.0 * rng.standard_normal(n)
         # robot-side: AoA at the robot toward the AP (robot array frame = body frame)
         aoa_r = np.array([local_bearing(pi[:2], pi[2], ap.xy_m) for pi in p])
-        aoa_r = wrap_angle(aoa_r + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac, rho))
+        aoa_r = wrap_angle_array(aoa_r + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac, rho))
         # AP-side: AoA at the AP toward the robot, in the AP array frame
         aoa_a = local_bearing(ap.xy_m, ap.yaw_rad, p[:, :2])
-        aoa_a = wrap_angle(aoa_a + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac, rho))
+        aoa_a = wrap_angle_array(aoa_a + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac, rho))
         if ap.array_linear:
-            aoa_a = fold_to_front(aoa_a)
+            aoa_a = np.asarray(fold_to_front(aoa_a))
         for i in range(n):
             bearings.append(Bearing(t=float(t_ping[i]), rx_id=ROBOT_ID, txmac=ap.mac, chan=chans[j], bw_mhz=80,
                                     rssi_dbm=float(rssi[i]), aoa_rad=float(aoa_r[i]), sigma_aoa_rad=sig))
@@ -112,9 +113,11 @@ def true_bearing_errors(run: SyntheticRun) -> np.ndarray:
         p = run.truth.pose_at(b.t)
         if b.rx_id == run.robot_id:
             ap = by_mac[b.txmac]
+            assert ap.xy_m is not None
             true = local_bearing(p[:2], p[2], ap.xy_m)
         else:
             ap = by_rx[b.rx_id]
+            assert ap.xy_m is not None and ap.yaw_rad is not None
             true = local_bearing(ap.xy_m, ap.yaw_rad, p[:2])
             if ap.array_linear:
                 true = fold_to_front(true)

@@ -258,13 +258,14 @@ def _solve(frames: Sequence[Prepared], aoa_rad: np.ndarray | None, array: ArrayG
     phi = phi_cf
     if method == "lm":
         rng = np.random.default_rng(0)
-        best = None
+        best: tuple[np.ndarray, float, int] | None = None
         for s in range(lm_starts):
             per_chain = np.concatenate([[0.0], rng.uniform(-np.pi, np.pi, m - 1)]) if s else np.zeros(m)
             c0 = np.tile(per_chain, k_sub)                                     # index q·M + m
             cand, f, it = levenberg_marquardt(u0, c0)
             if best is None or f < best[1]:
                 best = (cand, f, it)
+        assert best is not None, "lm_starts >= 1"
         phi, _, lm_it = best
         loss_lm = loss(phi, u0)
     elif method != "closed_form":

@@ -145,7 +145,7 @@ def pair_offset(frames: Sequence[Prepared], chain: int | None = None, source: st
     def col(f: Prepared, c: int) -> np.ndarray:                                   # (K, n_tx) of CSI chain c
         return f.csi[:, int(np.flatnonzero(f.rx_chains == c)[0])]
 
-    ratios = {c: float(np.median([np.linalg.norm(col(f, c)) / max(np.linalg.norm(col(f, 0)), 1e-300)
+    ratios = {c: float(np.median([np.linalg.norm(col(f, c)) / max(float(np.linalg.norm(col(f, 0))), 1e-300)
                                   for f in frames])) for c in chains}
     if chain is None:
         chain = min(chains, key=lambda c: abs(np.log(max(ratios[c], 1e-12))))

@@ -21,7 +21,7 @@ import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Literal, overload
 
 import numpy as np
 
@@ -61,6 +61,12 @@ def write_bearings_csv(path: str | Path, bearings: Iterable[Bearing]) -> int:
     return n
 
 
+@overload
+def _float(row: dict, key: str, path: Path, line: int, allow_empty: Literal[False] = False,
+           allow_nan: bool = False) -> float: ...
+@overload
+def _float(row: dict, key: str, path: Path, line: int, allow_empty: bool = False,
+           allow_nan: bool = False) -> float | None: ...
 def _float(row: dict, key: str, path: Path, line: int, allow_empty: bool = False,
            allow_nan: bool = False) -> float | None:
     raw = (row.get(key) or "").strip()

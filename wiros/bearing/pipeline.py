@@ -212,7 +212,7 @@ class BearingPipeline:
                 out[i] = self._drop(frame, getattr(est, "reason", "error"), str(est))
             else:
                 out[i] = self._emit(frame, p, window, est)
-        return out      # type: ignore[return-value]   (every slot is filled above)
+        return out      # type: ignore[return-value]  # every slot is filled above
 
     def _admit(self, frame: Frame) -> Drop | tuple[Prepared, list[Prepared]]:
         """The per-frame stage before estimation: count the frame, expire silent transmitters, gate on RSSI and
@@ -265,8 +265,8 @@ class BearingPipeline:
         if self.multipath_floor:
             floor = multipath_floor_rad(int(frame.bw_mhz)) if self.sigma_floor_rad is None else self.sigma_floor_rad
             sigma = float(min(np.pi, np.hypot(sigma, floor)))
-        rssi = frame.rssi_dbm
-        rssi = float("nan") if rssi is None or not np.isfinite(rssi) else float(rssi)
+        rssi_dbm = frame.rssi_dbm
+        rssi = float("nan") if rssi_dbm is None or not np.isfinite(rssi_dbm) else float(rssi_dbm)
         return Bearing(float(frame.t), str(frame.rx_id), str(frame.txmac).lower(), int(frame.chan),
                        int(frame.bw_mhz), rssi, float(est.aoa_rad), aod, sigma, sigma_aod, self.algorithm,
                        p.calibrated, int(frame.seq), est.profile)

@@ -70,7 +70,9 @@ def subcarrier_plan(bw_mhz: int) -> SubcarrierPlan:
     else:
         for s in status:
             i = int(np.flatnonzero(k == s)[0])
-            pos.append(i), lo.append(i - 1), hi.append(i + 1)
+            pos.append(i)
+            lo.append(i - 1)
+            hi.append(i + 1)
             w.append((s - k[i - 1]) / (k[i + 1] - k[i - 1]))
     k = k.copy()
     k.setflags(write=False)

@@ -123,10 +123,10 @@ class CalibrationMonitor:
         full = len(st.recent) >= self.window
         median = float(np.median(st.recent)) if full else None
         if st.stale:
-            if full and median >= st.threshold:
+            if median is not None and median >= st.threshold:
                 st.stale, st.stale_since_t = False, None
             return False
-        if (full and st.frames_since_gap is not None and st.frames_since_gap <= self.suspect_frames
+        if (median is not None and st.frames_since_gap is not None and st.frames_since_gap <= self.suspect_frames
                 and median < st.threshold):
             st.stale, st.stale_since_t = True, t
             st.stale_count += 1

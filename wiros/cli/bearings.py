@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from wiros.csi.frames import Frame
 
 BATCH_FRAMES = 256      # frames per BearingPipeline.process_batch call (bounded memory, vectorised estimation)
 
@@ -50,9 +54,9 @@ def run(args: argparse.Namespace) -> int:
                            tx_array=load_array(args.tx_array) if args.tx_array else None,
                            sigma_floor_deg=args.sigma_floor_deg)
     macs = {m.lower() for m in args.mac}
-    bearings = []
+    bearings: list[Bearing] = []
     n_read = 0
-    pending = []                                # frames estimated together (BearingPipeline.process_batch)
+    pending: list[Frame] = []                   # frames estimated together (BearingPipeline.process_batch)
 
     def flush() -> None:
         bearings.extend(b for b in pipe.process_batch(pending) if isinstance(b, Bearing))

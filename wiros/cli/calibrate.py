@@ -58,7 +58,10 @@ def _plot(path: Path, t, before_deg, after_deg) -> None:
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(t, before_deg, ".", ms=2, label="uncalibrated")
     ax.plot(t, after_deg, ".", ms=2, label="calibrated")
-    ax.set_xlabel("t [s]"), ax.set_ylabel("AoA error [deg]"), ax.legend(), ax.grid(True)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("AoA error [deg]")
+    ax.legend()
+    ax.grid(True)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -210,7 +213,8 @@ def _run_wireless(args: argparse.Namespace) -> int:
                 prepared.append(preprocess(f, rx_allowed=array.usable_chains(max(4, array.n_chain_slots))))
             except BearingError:
                 continue
-            truth.append(a), times.append(f.t)
+            truth.append(a)
+            times.append(f.t)
         cal, report = calibrate_wireless(prepared, np.array(truth), array, key[0], args.method, args.model)
         path = save_calibration(cal, out)
         before = [np.rad2deg(wrap_angle(est.estimate(p).aoa_rad - fold_to_front(a))) for p, a in zip(prepared, truth)]

@@ -76,7 +76,8 @@ def wifi_message(fields: dict[str, Any], store: Typestore) -> Any:
     hdr = fields["header"]
     stamp = types["builtin_interfaces/msg/Time"](sec=hdr["stamp"]["sec"], nanosec=hdr["stamp"]["nanosec"])
     header_type = types["std_msgs/msg/Header"]
-    if "seq" in header_type.__dataclass_fields__:  # ROS 1 header
+    # rosbags message classes are dataclasses, typed only as MsgType
+    if "seq" in header_type.__dataclass_fields__:  # type: ignore[attr-defined]  # ROS 1 header
         header = header_type(seq=0, stamp=stamp, frame_id=hdr["frame_id"])
     else:
         header = header_type(stamp=stamp, frame_id=hdr["frame_id"])
@@ -110,6 +111,7 @@ class _StorageInternals:
 
     def __init__(self, writer: Writer) -> None:
         storage = getattr(writer, "storage", None)
+        needed: tuple[str, ...]
         if isinstance(storage, McapWriter):
             needed = ("path", "bio", "chunk", "close_chunk")
             ok = hasattr(getattr(storage, "chunk", None), "msgs") and hasattr(getattr(storage, "bio", None), "fileno")

@@ -85,7 +85,7 @@ def _decompress(data: bytes, compression: str) -> bytes:
     try:
         if compression == "zstd":
             try:
-                from compression import zstd  # Python >= 3.14
+                from compression import zstd  # type: ignore[import-not-found]  # stdlib from Python 3.14 on
             except ImportError:
                 from backports import zstd
             return zstd.decompress(data)

@@ -64,11 +64,11 @@ class Frame:
     @property
     def valid_rx(self) -> np.ndarray:
         """Receive chains with at least one valid stream."""
-        return self.valid.any(axis=1)
+        return np.any(self.valid, axis=1)
 
     @property
     def valid_tx(self) -> np.ndarray:
-        return self.valid.any(axis=0)
+        return np.any(self.valid, axis=0)
 
 
 def _fftshift_into(out: np.ndarray, x: np.ndarray) -> None:

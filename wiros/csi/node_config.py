@@ -10,6 +10,7 @@ import math
 import os
 import socket
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -98,7 +99,7 @@ def default_beacon_mac(node_name: str) -> str:
     return mac_to_str(b"\x11\x11\x11" + h.to_bytes(3, "big"))
 
 
-def validate_config(values: dict, env: dict | None = None, node_name: str = NODE_NAME) -> CsiNodeConfig:
+def validate_config(values: dict, env: Mapping[str, str] | None = None, node_name: str = NODE_NAME) -> CsiNodeConfig:
     """Check every parameter; raises :class:`ParameterError` listing all problems at once."""
     env = os.environ if env is None else env
     v = dict(values)

@@ -467,7 +467,7 @@ class RouterWorker:
         self.client, self.policy = client, policy
         self.on_state = on_state or (lambda state, message: None)
         self.on_busy = on_busy or (lambda busy: None)
-        self._queue: "queue.Queue[tuple[str, Callable, object] | None]" = queue.Queue(maxsize=max_queue)
+        self._queue: "queue.Queue[tuple[str, Callable, Future] | None]" = queue.Queue(maxsize=max_queue)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="router-worker", daemon=True)
         self._thread.start()

@@ -15,6 +15,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from wiros.convention import wrap_angle_array
+
 from wiros.demo.acceptance import RELOC_HOLD_S, RELOC_OK_M, acceptance_checks, failure_reasons
 from wiros.demo.graph import GraphPlan
 from wiros.demo.recorder import Recorder, Recording, per_key_totals
@@ -24,10 +26,6 @@ from wiros.sim.engine import Simulator
 from wiros.sim.scene import Scene
 
 KIDNAP_MARGIN_S = 0.1          # samples this close before the teleport count neither before nor after it
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def _rmse(e: np.ndarray) -> float:
@@ -49,9 +47,9 @@ def _bearing_errors(sim: Simulator, records: Iterable[tuple], epoch: float) -> n
             g = sim.ground_truth(rx, tx, t - epoch)
         except Exception:  # noqa: BLE001 - a transmitter not in the scene (e.g. a foreign MAC) is skipped
             continue
-        err = abs(float(_wrap(aoa - g.aoa_rad)))
+        err = abs(float(wrap_angle_array(aoa - g.aoa_rad)))
         if sim.radio(rx).array.is_linear:               # a linear array reports a half-plane: fold the twin
-            err = min(err, abs(float(_wrap(math.pi - aoa - g.aoa_rad))))
+            err = min(err, abs(float(wrap_angle_array(math.pi - aoa - g.aoa_rad))))
         out.append(err)
     return np.array(out)
 
@@ -117,6 +115,7 @@ def _robot_path(a: DemoAnalysis, rec: Recording, robot: str, k_at: float, k_pre:
     if slam_topic and len(rec.poses[slam_topic]):
         tr = a.tracks["slam"] = _track(rec.poses[slam_topic], a, robot)
         t, e = tr.t_s, tr.error_m
+        assert e is not None, "_track gives the error"
         s["slam_ate_pre_kidnap_m"] = _rmse(e[t < k_pre])
         if (t >= k_at).any():
             s["slam_ate_post_kidnap_m"] = _rmse(e[t >= k_at])
@@ -131,6 +130,7 @@ def _robot_path(a: DemoAnalysis, rec: Recording, robot: str, k_at: float, k_pre:
     if path_topic and len(rec.paths[path_topic]):
         tr = a.tracks["slam_path"] = _track(rec.paths[path_topic], a, robot)
         t, e = tr.t_s, tr.error_m
+        assert e is not None, "_track gives the error"
         if (t < k_pre).any():
             s["slam_path_ate_pre_kidnap_m"] = _rmse(e[t < k_pre])
         s["slam_path_ate_all_m"] = _rmse(e)
@@ -151,6 +151,7 @@ def _relocalization(a: DemoAnalysis, rec: Recording, robot: str, k_at: float) ->
     elif loc_topic and len(rec.poses[loc_topic]):
         tr = a.tracks["loc"] = _track(rec.poses[loc_topic], a, robot)
         t, e = tr.t_s, tr.error_m
+        assert e is not None, "_track gives the error"
         after = t >= k_at
         t_ok = math.nan
         for i in np.flatnonzero(after & (e < RELOC_OK_M)):

@@ -132,9 +132,11 @@ def build_graph(cfg: DemoConfig, scene: dict, out_dir: Path, duration_s: float) 
     ssh = ssh_mode(cfg.ssh)
     robot_radio = sc.robots[0]
     plans = []
-    for r in [*sc.aps, robot_radio]:
-        plans.append(RouterPlan(r.id, r.rx_id, r.mac, r.array.name, r is robot_radio, free_port(r.rx_id),
-                                free_port("127.0.0.1", socket.SOCK_DGRAM), run / f"router-{r.id}", r.channel))
+    for radio in [*sc.aps, robot_radio]:
+        assert radio.rx_id is not None, f"{radio.id}: APs and robots have an rx_id (scene defaults)"
+        plans.append(RouterPlan(radio.id, radio.rx_id, radio.mac, radio.array.name, radio is robot_radio,
+                                free_port(radio.rx_id), free_port("127.0.0.1", socket.SOCK_DGRAM),
+                                run / f"router-{radio.id}", radio.channel))
     robot, aps = plans[-1], plans[:-1]
     kidnap = None
     if cfg.kidnap_at_frac is not None:

@@ -12,6 +12,7 @@ import math
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=[sys.argv[0], *ros_args])
     node = rclpy.create_node("wiros_sim_odometry")
     pub = node.create_publisher(Odometry, args.topic, 20)
-    state = {"clock": None, "k": 0}
+    state: dict[str, Any] = {"clock": None, "k": 0}     # the scene clock once open, the next sample index
 
     def publish(t_sim: float, epoch: float) -> None:
         pose = odom.pose_at(t_sim)

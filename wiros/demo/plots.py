@@ -55,8 +55,8 @@ def plot_floor(a: DemoAnalysis, path: Path) -> str:
         ax.plot(dev.x_m, dev.y_m, "s", color="tab:purple", ms=4)
         if dev.ellipse is not None and len(dev.ellipse) > 2:
             ax.plot(dev.ellipse[:, 0], dev.ellipse[:, 1], color="tab:purple", lw=0.8)
-    for d in sc.devices:
-        ax.plot(d.pose[0], d.pose[1], "s", mfc="none", color="tab:purple")
+    for device in sc.devices:
+        ax.plot(device.pose[0], device.pose[1], "s", mfc="none", color="tab:purple")
     ax.plot([], [], "^", color="tab:red", label="AP (truth)")
     if a.ap_est:
         ax.plot([], [], "x", color="tab:blue", label="AP (SLAM) with 2-sigma circle")

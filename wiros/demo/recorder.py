@@ -82,7 +82,7 @@ class Recorder:
         self.status_topic = status_topic
         self.queue_depth = int(queue_depth)
         self.lag_max_s = 0.0               # the most a CSI or bearing message lagged the clock since the last report
-        self._clock = None
+        self._clock: Any = None            # the node's rclpy Clock once the node runs
         # the demo's scene clock (wiros.sim.simclock.SimClock, or a callable returning one once it exists): when
         # given, lags are measured on it (the recorder's own ROS clock is itself a few /clock messages behind)
         self.scene_clock = scene_clock

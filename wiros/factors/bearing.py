@@ -120,6 +120,7 @@ class OffsetBearingFactor:
             if self.target_is_point:
                 H[1] = g.reshape(1, 2)
             else:
+                assert tpose is not None, "a Pose2 target has its pose"
                 c2, s2 = math.cos(tpose.theta()), math.sin(tpose.theta())
                 R2 = np.array([[c2, -s2], [s2, c2]])
                 H[1] = np.array([[*(g @ R2), g @ R2 @ _J @ self.lever_t]])
@@ -158,7 +159,10 @@ def bearing_factor(
         pred = predicted_local_bearing(values, observer_key, target_key, target=target,
                                        observer_mount=observer_mount, target_lever_arm_m=lever_t)
         theta = resolve_mirror(theta, pred)
-    if observer_mount.has_lever_arm or np.hypot(*lever_t) > 0.0 or mirror is Mirror.MIXTURE:
+    # lever_t is a 2-tuple (another length raises in np.hypot); numpy's stubs cannot type a ufunc's star-args call
+    if (observer_mount.has_lever_arm
+            or np.hypot(*lever_t) > 0.0  # type: ignore[call-overload]
+            or mirror is Mirror.MIXTURE):
         fn = OffsetBearingFactor(theta, observer_mount, lever_t, target == "point", mirror is Mirror.MIXTURE)
         return gtsam.CustomFactor(noise, [observer_key, target_key], fn)
     measured = gtsam.Rot2(float(wrap_angle(theta + observer_mount.yaw_offset_rad)))

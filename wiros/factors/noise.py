@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import gtsam
 
 from wiros.factors.errors import BadSigmaError
 
 #: Robust kernels by name. The tuning constant is in units of sigma (whitened residual).
-ROBUST_KERNELS = {
+ROBUST_KERNELS: dict[str, Callable[[float], gtsam.noiseModel.mEstimator.Base]] = {
     "huber": gtsam.noiseModel.mEstimator.Huber.Create,
     "cauchy": gtsam.noiseModel.mEstimator.Cauchy.Create,
     "tukey": gtsam.noiseModel.mEstimator.Tukey.Create,

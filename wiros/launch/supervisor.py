@@ -137,14 +137,14 @@ def build_command(spec: ProcessSpec, config: LaunchConfig, run_dir: Path) -> lis
         argv += ["-r", f"__node:={n.name}"]
     for i, p in enumerate(n.parameters):
         if isinstance(p, dict):
-            path = run_dir / "params" / f"{spec.name}-{i}.yaml"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(yaml.safe_dump({"/**": {"ros__parameters": p}}, sort_keys=False))
+            params_path = run_dir / "params" / f"{spec.name}-{i}.yaml"
+            params_path.parent.mkdir(parents=True, exist_ok=True)
+            params_path.write_text(yaml.safe_dump({"/**": {"ros__parameters": p}}, sort_keys=False))
         else:
-            path = Path(p) if Path(p).is_absolute() else Path(config.config_dir) / p
-            if not path.is_file():
-                raise LaunchError(f"{config.source}: process {spec.name!r}: params file {path} not found")
-        argv += ["--params-file", str(path)]
+            params_path = Path(p) if Path(p).is_absolute() else Path(config.config_dir) / p
+            if not params_path.is_file():
+                raise LaunchError(f"{config.source}: process {spec.name!r}: params file {params_path} not found")
+        argv += ["--params-file", str(params_path)]
     for a, b in n.remappings:
         argv += ["-r", f"{a}:={b}"]
     return argv + list(n.ros_args)
@@ -274,6 +274,7 @@ class Supervisor:
 
     def _wait_ready(self, child: ChildState) -> None:
         r = child.spec.ready
+        assert child.proc is not None, "called after _spawn"
         deadline = child.started_at + r.timeout_s
         while True:
             waiting = self._ready(child)
@@ -365,6 +366,7 @@ class Supervisor:
 
     # -- stop ----------------------------------------------------------------------------------------------------
     def _signal_group(self, child: ChildState, sig: int) -> None:
+        assert child.proc is not None, "only a started child is signalled"
         child.signals_sent.append(signal.Signals(sig).name)
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(child.proc.pid, sig)

@@ -27,7 +27,7 @@ import sys
 import time
 import zlib
 from collections import Counter, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -156,6 +156,7 @@ def validate_config(values: dict) -> BearingNodeConfig:
         problems.append("require_calibration needs a calibration")
     if problems:
         raise ParameterError("; ".join(problems))
+    assert array is not None, "loaded, or a problem was raised above"
     return BearingNodeConfig(v, array, tx_array, store if store is not None else CalibrationStore())
 
 
@@ -165,12 +166,8 @@ class _KeyStats:
 
     frames_in: int = 0
     bearings_out: int = 0
-    drops: Counter = None
-    times: deque = None
-
-    def __post_init__(self) -> None:
-        self.drops = Counter() if self.drops is None else self.drops
-        self.times = deque(maxlen=1000) if self.times is None else self.times
+    drops: Counter = field(default_factory=Counter)
+    times: deque = field(default_factory=lambda: deque(maxlen=1000))
 
 
 MAX_STATUS_KEYS = 64

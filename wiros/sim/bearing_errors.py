@@ -42,13 +42,15 @@ no data. :func:`write_model_bearings` turns the simulator's ground-truth AoAs in
 
 from __future__ import annotations
 
+import functools
 import math
 import zlib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+import numpy.typing as npt
 import yaml
 from scipy.optimize import minimize, minimize_scalar
 from scipy.special import expit, ndtr, stdtrit
@@ -172,7 +174,7 @@ class BearingErrorModel:
         unknown = sorted(set(data) - names)
         if unknown:
             raise ParameterError(f"bearing error model: unknown parameters {unknown}; known: {sorted(names)}")
-        kw = {k: (float(v) if isinstance(v, str) and k.endswith("dof") else v) for k, v in data.items()}
+        kw: dict[str, Any] = {k: (float(v) if isinstance(v, str) and k.endswith("dof") else v) for k, v in data.items()}
         return cls(**kw)
 
     @classmethod
@@ -207,7 +209,7 @@ class BearingErrorModel:
         a = np.asarray(abs_aoa_deg, dtype=float)
         return self.mirror_max_prob * expit((a - self.mirror_mid_deg) / self.mirror_width_deg)
 
-    def measure(self, rng: np.random.Generator, distance_m: np.ndarray, true_aoa_rad: np.ndarray,
+    def measure(self, rng: np.random.Generator, distance_m: np.ndarray, true_aoa_rad: npt.ArrayLike,
                 linear: bool) -> np.ndarray:
         """Measured AoAs (rad) of one link along a path: ``true_aoa_rad`` (N,) at cumulative distances
         ``distance_m`` (N,, non-decreasing) of the moving radio. Linear arrays report in [-π/2, π/2]."""
@@ -250,10 +252,13 @@ class BearingErrorModel:
 
         ``kind='robust'``: 1.4826 · MAD of the marginal error (the Gaussian sigma that fits its core; the default,
         because a Student-t tail makes the std huge or infinite); ``kind='std'``: the sample std. Monte Carlo with a
-        fixed seed, so it is deterministic.
+        fixed seed, so it is deterministic (and cached: the model is frozen, a call costs seconds).
         """
         if kind not in ("robust", "std"):
             raise ParameterError(f"sigma kind must be 'robust' or 'std', got {kind!r}")
+        return _marginal_sigma_deg(self, kind, n_links, n_per_link)
+
+    def _marginal_sigma_deg(self, kind: str, n_links: int, n_per_link: int) -> float:
         rng = np.random.default_rng(20261215)
         d = np.arange(n_per_link) * max(self.slow_corr_length_m, 0.01) * 0.5
         errs = np.concatenate([self.sample(rng, d, np.zeros(n_per_link), linear=False) for _ in range(n_links)])
@@ -261,6 +266,11 @@ class BearingErrorModel:
         if kind == "std":
             return float(np.std(errs))
         return float(1.4826 * np.median(np.abs(errs - np.median(errs))))
+
+
+@functools.lru_cache(maxsize=16)
+def _marginal_sigma_deg(model: BearingErrorModel, kind: str, n_links: int, n_per_link: int) -> float:
+    return model._marginal_sigma_deg(kind, n_links, n_per_link)
 
 
 @dataclass(frozen=True)
@@ -399,7 +409,8 @@ def error_statistics(true_rad: Sequence[np.ndarray], measured_rad: Sequence[np.n
     errs = [_wrap_deg(np.rad2deg(np.asarray(m) - np.asarray(t))) for t, m in zip(true_rad, measured_rad)]
     pooled = np.abs(np.concatenate(errs))
     max_lag = int(ACF_MAX_LAG_M / ACF_STEP_M)
-    acfs, windows = [], []
+    acfs: list[np.ndarray] = []
+    windows: list[np.floating] = []
     for e, d in zip(errs, dists):
         acfs.append(autocorrelation(_on_grid(e, d), max_lag))
         edges = np.arange(d[0], d[-1] + WINDOW_M, WINDOW_M)

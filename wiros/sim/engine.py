@@ -389,7 +389,7 @@ class Simulator:
         """Every transmission ``(t, radio_id, seq)`` with ``t0 <= t < t1``, time-ordered."""
         if not t1 >= t0:
             raise ParameterError(f"bad window [{t0}, {t1})")
-        out = []
+        out: list[tuple[float, str, int]] = []
         for rid in self._tx:
             t, seq = self._schedule(rid, t0, t1)
             out.extend(zip(t.tolist(), [rid] * len(t), seq.tolist()))
@@ -517,7 +517,7 @@ class Simulator:
 
     def _serve(self, groups: dict[str, tuple[int, list]], t0: float, t1: float) -> list[tuple[float, bytes]]:
         """The datagrams of the frames in [t0, t1) of :meth:`_datagram_groups` output, frames time-ordered."""
-        picked = []
+        picked: list[tuple[float, str, list[tuple[float, bytes]]]] = []
         for rid, (first, frames) in groups.items():
             i0, i1 = self._index_range(rid, t0, t1)
             picked.extend((t, rid, g) for t, g in frames[max(0, i0 - first):max(0, i1 - first)])

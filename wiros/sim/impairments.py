@@ -263,7 +263,7 @@ class Impairments:
         amp = math.sqrt(10 ** (tx_power_dbm / 10))
         sq = np.ascontiguousarray(h_clean).view(np.float64).reshape(h_clean.shape[0], -1)
         rx_power_mw = np.broadcast_to(amp * amp * np.einsum("ij,ij->i", sq, sq) / (nfft * n_rx * n_tx), (n,))
-        factor = amp                                   # transmit amplitude and per-chain offsets, (.., M, N, K)
+        factor: float | np.ndarray = amp               # transmit amplitude and per-chain offsets, (.., M, N, K)
         if c.chain_offsets:
             rx_f = self._chain_factor(rx_offsets, centre_channel, bw_mhz, t)[..., :n_rx, :]
             factor = factor * rx_f[..., :, None, :]

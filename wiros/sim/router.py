@@ -21,7 +21,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 from wiros.errors import ParameterError, WirosError
 from wiros.sim.beacons import Beacon, BeaconRegistry, default_registry_dir
@@ -31,6 +31,10 @@ from wiros.sim.router_args import add_arguments
 from wiros.sim.router_source import load_source
 from wiros.sim.router_state import VirtualRouter
 from wiros.sim.simclock import SimClock
+
+if TYPE_CHECKING:
+    from wiros.sim.ssh_server import ParamikoRouterServer
+    from wiros.sim.sshd import SshdServer
 
 NEXMON_PORT = 5500
 
@@ -215,6 +219,7 @@ class RouterProcess:
         cfg = self.cfg
         if cfg.ssh == "none":
             return None
+        server: SshdServer | ParamikoRouterServer
         if cfg.ssh == "sshd":
             from wiros.sim.sshd import SshdServer
             server = SshdServer(self.state_dir / "ssh", cfg.address, cfg.ssh_port, self.control_path)

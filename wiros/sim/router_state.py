@@ -415,7 +415,7 @@ class VirtualRouter:
         with self._lock:
             if not self.online:
                 return []
-            jobs = [st.csi for st in self.ifaces.values() if st.collecting]
+            jobs = [st.csi for st in self.ifaces.values() if st.collecting and st.csi is not None]
         audible = [b for b in beacons if b.router_id != self.router_id]
         out: list[tuple[float, bytes]] = []
         for params in jobs:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -58,7 +59,9 @@ def generate(scene: Scene | str, out_dir: str | Path, *, duration_s: float = 20.
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(windows) * len(receivers), desc=f"sim {scene.name}", unit="win")
-    captures, offsets, n_frames = [], [], {}
+    captures: list[dict[str, Any]] = []
+    offsets: list[dict[str, Any]] = []
+    n_frames: dict[str, int] = {}
     for r in receivers:
         records: list[tuple[float, bytes]] = []
         truth_rows = []
@@ -71,6 +74,7 @@ def generate(scene: Scene | str, out_dir: str | Path, *, duration_s: float = 20.
                     truth_rows.append((t, sim.radio(tx_id).mac, seq, g.aoa_rad, g.aod_rad, g.distance_m))
             if bar is not None:
                 bar.update(1)
+        assert r.rx_id is not None, f"capture receiver {r.id} has an rx_id"
         name = f"capture_{r.rx_id}.pcap"
         write_pcap(out / name, records, src_ip=r.rx_id)
         with (out / f"truth_{r.rx_id}.csv").open("w") as f:
@@ -108,7 +112,7 @@ def generate(scene: Scene | str, out_dir: str | Path, *, duration_s: float = 20.
     (out / "aps.yaml").write_text(yaml.safe_dump({"aps": aps}, sort_keys=False))
     radios = []
     for r in scene.radios:
-        entry = {"id": r.id, "kind": r.kind, "mac": r.mac, "rx_id": r.rx_id, "array": r.array.name,
+        entry: dict[str, Any] = {"id": r.id, "kind": r.kind, "mac": r.mac, "rx_id": r.rx_id, "array": r.array.name,
                  "channel": r.channel, "bw_mhz": r.bw_mhz, "tx_power_dbm": r.tx_power_dbm, "rate_hz": r.rate_hz}
         if r.is_mobile:
             entry["trajectory"] = "poses.csv" if r is scene.robots[0] else None

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import paramiko
+from paramiko.common import AUTH_FAILED, AUTH_SUCCESSFUL, OPEN_FAILED_ADMINISTRATIVELY_PROHIBITED, OPEN_SUCCEEDED
 
 from wiros.sim.netutil import require_loopback
 from wiros.sim.shell import run_command
@@ -46,14 +47,14 @@ class _ServerInterface(paramiko.ServerInterface):
     def check_auth_password(self, username: str, password: str) -> int:
         ok = (self.owner.password is not None and username == self.owner.user
               and hmac.compare_digest(password.encode(), self.owner.password.encode()))
-        return paramiko.AUTH_SUCCESSFUL if ok else paramiko.AUTH_FAILED
+        return AUTH_SUCCESSFUL if ok else AUTH_FAILED
 
     def check_auth_publickey(self, username: str, key: paramiko.PKey) -> int:
         ok = username == self.owner.user and (key.get_name(), key.get_base64()) in self.owner.authorized
-        return paramiko.AUTH_SUCCESSFUL if ok else paramiko.AUTH_FAILED
+        return AUTH_SUCCESSFUL if ok else AUTH_FAILED
 
     def check_channel_request(self, kind: str, chanid: int) -> int:
-        return paramiko.OPEN_SUCCEEDED if kind == "session" else paramiko.OPEN_FAILED_ADMINISTRATIVELY_PROHIBITED
+        return OPEN_SUCCEEDED if kind == "session" else OPEN_FAILED_ADMINISTRATIVELY_PROHIBITED
 
     def check_channel_exec_request(self, channel: paramiko.Channel, command: bytes) -> bool:
         if channel.get_id() in self.commands:
@@ -178,7 +179,7 @@ class ParamikoRouterServer:
             transports = list(self._transports)
         if sock is not None:
             sock.close()
-        for t in transports:
-            t.close()
+        for transport in transports:
+            transport.close()
         for t in self._threads:
             t.join(timeout=2)

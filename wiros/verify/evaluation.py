@@ -148,7 +148,8 @@ def algorithm_accuracy(samples: list[tuple[Sample, Calibration | None, str]], ar
     out = {}
     for name in algorithms:
         est = make_estimator(name, array)
-        errs, times = [], []
+        errs: list[float] = []
+        times: list[float] = []
         for s, cal, rx_id in samples:
             e = errors_deg([s], est, array, cal, rx_id, times)
             errs.extend(e.tolist())

@@ -4,6 +4,7 @@ a section without data gets no figure."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -202,12 +203,13 @@ def _table(rows: list[dict], cols: list[tuple[str, str]]) -> str:
     return table([[_fmt(_dig(r, k)) for k, _ in cols] for r in rows], header=[t for _, t in cols])
 
 
-def _dig(d: dict, key: str):
+def _dig(d: dict, key: str) -> Any:
+    value: Any = d
     for part in key.split("."):
-        if not isinstance(d, dict):
+        if not isinstance(value, dict):
             return None
-        d = d.get(part)
-    return d
+        value = value.get(part)
+    return value
 
 
 def _section_body(name: str, summary: dict) -> list[str]:

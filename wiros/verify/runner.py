@@ -215,7 +215,7 @@ def _pick_groups(d: _RunData) -> list[Group]:
     if not groups:
         return []
     if d.run.mac is None:
-        counts = Counter()
+        counts: Counter[str] = Counter()
         for g in groups:
             counts[g.txmac] += g.n_seen
         mac = counts.most_common(1)[0][0]
@@ -233,9 +233,10 @@ def _bearing_sections(datas: list[_RunData], array: ArrayGeometry, opts: VerifyO
         report.note("accuracy", why)
         return None, None
     for d in cal_runs + test_runs:
-        poses = _poses(d.run.poses, pose_cache)
+        poses, tx_xy = _poses(d.run.poses, pose_cache), d.run.tx_xy
+        assert poses is not None and tx_xy is not None, "calibration and test runs have poses and tx (runs.py)"
         for g in _pick_groups(d):
-            n = attach_truth(g, poses, d.run.tx_xy, np.deg2rad(d.run.mount_yaw_deg))
+            n = attach_truth(g, poses, tx_xy, np.deg2rad(d.run.mount_yaw_deg))
             if n:
                 report.note("calibration", f"{d.run.path}: {n} kept frames outside the poses' time span ignored")
     computed: dict[tuple, tuple[Calibration, str]] = {}
@@ -246,11 +247,11 @@ def _bearing_sections(datas: list[_RunData], array: ArrayGeometry, opts: VerifyO
                         f"{d.below_rssi}, bad CSI: {dict(d.bad_csi) or 'none'})")
         for g in groups:
             try:
-                cal = calibrate_group(g, array)
+                fitted = calibrate_group(g, array)
             except CalibrationError as exc:
                 report.warn(f"{d.run.path}: calibration of {g.key} failed: {exc}")
                 continue
-            computed[g.key + (d.run.reset,)] = (cal, f"calibration run {d.run.name} (reset {d.run.reset})")
+            computed[g.key + (d.run.reset,)] = (fitted, f"calibration run {d.run.name} (reset {d.run.reset})")
     stores: dict[tuple, CalibrationStore] = {}
 
     def file_store(run: Run) -> CalibrationStore:
@@ -268,7 +269,7 @@ def _bearing_sections(datas: list[_RunData], array: ArrayGeometry, opts: VerifyO
 
     est = make_estimator(opts.efficacy_algorithm, array)
     per_group = []
-    accuracy_pool = []
+    accuracy_pool: list[tuple[Sample, Calibration | None, str]] = []
     for d in test_runs:
         groups = _pick_groups(d)
         if not any(g.samples for g in groups):
@@ -279,7 +280,8 @@ def _bearing_sections(datas: list[_RunData], array: ArrayGeometry, opts: VerifyO
             if not g.samples:
                 continue
             reset = d.run.reset
-            cal, source = None, None
+            cal: Calibration | None = None
+            source: str | None = None
             got = computed.get(g.key + (reset,)) or computed.get(("", g.chan, g.bw_mhz, reset))
             if got is not None:
                 cal, source = got

@@ -114,6 +114,7 @@ def load_manifest(path: str | Path) -> RunSet:
     poses = _path(base, doc["poses"], "poses", path) if doc.get("poses") is not None else None
     tx = _tx(doc.get("tx"), "tx", path)
     cal = _paths(base, doc.get("calibration"), "calibration", path)
+    default_mount_yaw_deg: float = doc.get("mount_yaw_deg", 0.0)
     runs = []
     for i, entry in enumerate(doc["runs"]):
         where = f"runs[{i}]"
@@ -133,7 +134,7 @@ def load_manifest(path: str | Path) -> RunSet:
                   _path(base, entry["poses"], f"{where}.poses", path) if entry.get("poses") else poses,
                   _tx(entry.get("tx"), f"{where}.tx", path) or tx, (entry.get("mac") or doc.get("mac") or None),
                   _paths(base, entry.get("calibration"), f"{where}.calibration", path) or list(cal),
-                  float(entry.get("mount_yaw_deg", doc.get("mount_yaw_deg", 0.0))), True)
+                  float(entry.get("mount_yaw_deg", default_mount_yaw_deg)), True)
         if run.mac is not None:
             run.mac = str(run.mac).lower()
         if roles & {"calibration", "test"} and not run.has_truth():
@@ -158,7 +159,7 @@ def runs_from_args(recordings: list[str], poses: str | None, tx: tuple[float, fl
         if not p.exists():
             raise InputFileError(p, "file not found")
         roles = {"stability", "drive"} | ({"test"} if poses and tx else set())
-        runs.append(Run(p, frozenset(roles), 0, Path(poses) if poses else None, tuple(tx) if tx else None,
+        runs.append(Run(p, frozenset(roles), 0, Path(poses) if poses else None, (tx[0], tx[1]) if tx else None,
                         mac.lower() if mac else None, [Path(c) for c in calibration], mount_yaw_deg))
     return RunSet(runs, None, None, [Path(c) for c in calibration])
 

@@ -31,7 +31,9 @@ def _write_capture(sim: Simulator, receiver: str, path: Path, t0: float, t1: flo
     records = []
     for w0 in np.arange(t0, t1, WINDOW_S):
         records.extend(sim.datagrams(receiver, float(w0), float(min(w0 + WINDOW_S, t1))))
-    write_pcap(path, records, src_ip=sim.radio(receiver).rx_id)
+    rx_id = sim.radio(receiver).rx_id
+    assert rx_id is not None, f"receiver {receiver} has an rx_id"
+    write_pcap(path, records, src_ip=rx_id)
     return len(records)
 
 
@@ -113,8 +115,9 @@ def enterprise_drive(out_dir: str | Path, *, duration_s: float = 47.0, retune_s:
     traj = sim.trajectory(robot)
     write_pose_csv(out / "poses.csv", traj.t, traj.poses)
     sim.radio(robot).array.to_yaml(out / "array.yaml")
-    aps = [{"id": a.id, "mac": a.mac, "position": [a.pose[0], a.pose[1]], "channel": a.channel} for a in scene.aps]
-    (out / "aps.yaml").write_text(yaml.safe_dump({"aps": aps}, sort_keys=False))
+    aps_doc = [{"id": a.id, "mac": a.mac, "position": [a.pose[0], a.pose[1]], "channel": a.channel}
+               for a in scene.aps]
+    (out / "aps.yaml").write_text(yaml.safe_dump({"aps": aps_doc}, sort_keys=False))
     return {"bag": out / "drive.mcap", "switches": switches, "n_frames": len(frames),
             "frame_t": np.array([f.t for f in frames]), "frame_chan": np.array([f.chan for f in frames])}
 

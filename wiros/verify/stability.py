@@ -95,6 +95,7 @@ class StabilityAccumulator:
         self.ref_chain: int | None = None
 
     def _bin(self, t: float) -> _Bin:
+        assert self.t0 is not None, "set by the first frame"
         idx = int(np.floor((t - self.t0) / self.bin_s))
         b = self.bins.get(idx)
         if b is None:

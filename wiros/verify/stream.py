@@ -145,7 +145,7 @@ def capture_chunks(path: str | Path, chunk_bytes: int = CHUNK_BYTES) -> Iterator
 
 
 def iter_capture_frames(path: str | Path, *, chunk_bytes: int = CHUNK_BYTES, stats: CaptureStats | None = None,
-                        on_bytes: Callable[[int], None] | None = None) -> Iterator[Frame]:
+                        on_bytes: Callable[[int], object] | None = None) -> Iterator[Frame]:
     """Frames of a nexmon pcap/pcapng capture, decoded chunk by chunk (see module docstring).
     ``on_bytes(n)`` is called with the bytes consumed by each chunk (progress bars)."""
     path = Path(path)
@@ -192,7 +192,7 @@ def iter_capture_frames(path: str | Path, *, chunk_bytes: int = CHUNK_BYTES, sta
 
 
 def iter_recording(path: str | Path, *, stats: CaptureStats | None = None,
-                   on_bytes: Callable[[int], None] | None = None, chunk_bytes: int = CHUNK_BYTES) -> Iterator[Frame]:
+                   on_bytes: Callable[[int], object] | None = None, chunk_bytes: int = CHUNK_BYTES) -> Iterator[Frame]:
     """Frames of any supported recording with bounded memory: pcap/pcapng chunked, bags streamed."""
     path = Path(path)
     if not path.exists():

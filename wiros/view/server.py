@@ -177,6 +177,7 @@ class ViewServer:
         writer.write(("HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
                       f"Sec-WebSocket-Accept: {ws_accept(key)}\r\n\r\n").encode("latin-1"))
         await writer.drain()
+        assert self._closing is not None, "made by _serve before it accepts"
         self.clients += 1
         self.clients_total += 1
         listener = asyncio.ensure_future(self._ws_read(reader, writer))

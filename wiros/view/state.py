@@ -565,7 +565,7 @@ def _markers_payload(topic: str, ms: list[M.MarkerRecord]) -> dict:
                 if d["x"] is None:
                     d["x"], d["y"] = _r(m.x), _r(m.y)
         return {"role": role, "devices": [d for _, d in sorted(dev.items()) if d["x"] is not None]}
-    shapes = []
+    shapes: list[dict] = []
     for m in ms:
         if m.type == M.LINE_STRIP or m.points:
             shapes.append({"kind": "line", "points": [[_r(x), _r(y)] for x, y in m.points]})

@@ -17,10 +17,11 @@ from wiros.bearing.types import Profile
 
 
 def spatial_covariance(frames) -> np.ndarray:
-    r = 0
+    r: np.ndarray | int = 0
     for f in frames:
         x = f.csi.transpose(1, 0, 2).reshape(f.csi.shape[1], -1)
         r = r + x @ x.conj().T
+    assert isinstance(r, np.ndarray), "a window has at least one frame"
     return r
 
 

@@ -63,6 +63,7 @@ class AodEstimator(BearingEstimator):
         power = self.profile_2d(p.csi.transpose(2, 0, 1), p)
         k, m = p.csi.shape[:2]
         est = self.finish_2d(power, frames, with_profile, energy=k * m * float(np.vdot(p.csi, p.csi).real))
+        assert est.range_m is not None, "a 2-D estimate has a range"
         out = estimate_aod(frames, est.aoa_rad, est.range_m, self.positions(p), self.tx_array)
         if out is not None:
             est.aod_rad, est.sigma_aod_rad = out[0], out[1]
@@ -73,6 +74,7 @@ class AodEstimator(BearingEstimator):
         out: list[Estimate | BearingError] = []
         for frames, est in zip(windows, self.batch_2d(windows, with_profile, fft_vectors)):
             if isinstance(est, Estimate):
+                assert est.range_m is not None, "a 2-D estimate has a range"
                 try:
                     aod = estimate_aod(frames, est.aoa_rad, est.range_m, self.positions(frames[-1]), self.tx_array)
                 except BearingError as exc:

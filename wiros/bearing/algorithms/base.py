@@ -135,7 +135,7 @@ class BearingEstimator:
             sigma = np.minimum(np.pi, np.array([e.sigma_aoa_rad for e in good], float) * self.sigma_scale)
             for e, a, s in zip(good, np.atleast_1d(folded).tolist(), sigma.tolist()):
                 e.aoa_rad, e.sigma_aoa_rad = a, s
-        return out      # type: ignore[return-value]   (every slot is filled above)
+        return out      # type: ignore[return-value]  # every slot is filled above
 
     def fold(self, theta: float) -> float:
         return float(fold_to_front(theta)) if self._y_linear else float(wrap_angle(theta))
@@ -293,12 +293,12 @@ class BearingEstimator:
                 vectors, energy, ok = make_vectors(ws, csi, csi_power)
                 if not ok.all():
                     for i, res in self.estimate_windows_each(windows, with_profile,
-                                                             [part[k] for k in np.flatnonzero(~ok)]).items():
+                                                             [part[k] for k in np.flatnonzero(~ok).tolist()]).items():
                         out[i] = res
                     keep = np.flatnonzero(ok)
                     if keep.size == 0:
                         continue
-                    part = [part[k] for k in keep]
+                    part = [part[k] for k in keep.tolist()]
                     vectors, energy, snr = vectors[keep], energy[keep], None if snr is None else snr[keep]
                 scans.append(self.scan_2d_batch(vectors, windows[part[0]][-1], full_power=with_profile))
                 kept += part
@@ -306,7 +306,8 @@ class BearingEstimator:
                 snrs.append(snr)
             if not kept:
                 continue
-            snr_all = None if any(x is None for x in snrs) else np.concatenate(snrs)
+            present = [x for x in snrs if x is not None]
+            snr_all = np.concatenate(present) if len(present) == len(snrs) else None
             ests = self.finish_2d_batch(Scan2D.concatenate(scans), [windows[i] for i in kept], with_profile,
                                         np.concatenate(energies), snr_all)
             for i, est in zip(kept, ests):

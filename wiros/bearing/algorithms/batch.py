@@ -179,8 +179,11 @@ class AnglePlan:
         pos = np.asarray(positions_m, float)
         m_ant = pos.shape[0]
         scale = max(float(np.abs(pos).max(initial=0.0)), 1e-3)
-        offsets: dict[tuple[int, int], int] = {}
-        pm, pn, pg, deltas = [], [], [], []
+        offsets: dict[tuple[int, ...], int] = {}
+        pm: list[int] = []
+        pn: list[int] = []
+        pg: list[int] = []
+        deltas: list[np.ndarray] = []
         for m in range(m_ant):
             for n in range(m + 1, m_ant):
                 delta = pos[n] - pos[m]
@@ -191,7 +194,9 @@ class AnglePlan:
                 if key not in offsets:
                     offsets[key] = len(deltas)
                     deltas.append(delta)
-                pm.append(a), pn.append(b), pg.append(offsets[key])
+                pm.append(a)
+                pn.append(b)
+                pg.append(offsets[key])
         groups = np.zeros((len(pg), len(deltas)))
         groups[np.arange(len(pg)), pg] = 1.0
         k = 2.0 * np.pi * float(freq_hz) / SPEED_OF_LIGHT_M_S
@@ -293,8 +298,9 @@ class Scan2D:
         if len(scans) == 1:
             return scans[0]
         power = None if any(s.power is None for s in scans) else np.concatenate([s.power for s in scans], axis=1)
-        return cls(*(np.concatenate([getattr(s, name) for s in scans])
-                     for name in ("theta_rad", "range_m", "i", "j", "cut")), power=power)
+        theta_rad, range_m, i, j, cut = (np.concatenate([getattr(s, name) for s in scans])
+                                         for name in ("theta_rad", "range_m", "i", "j", "cut"))
+        return cls(theta_rad, range_m, i, j, cut, power=power)
 
 
 SCREEN_TOL = 1e-4   # relative margin under which a float32 screening decision is redone in float64

@@ -137,7 +137,8 @@ def local_maxima_2d(power: np.ndarray, periodic_theta: bool) -> tuple[np.ndarray
     is_max[:, 0] = is_max[:, -1] = False
     if not periodic_theta:
         is_max[0, :] = is_max[-1, :] = False
-    return np.nonzero(is_max)
+    ii, jj = np.nonzero(is_max)
+    return ii, jj
 
 
 def pick_direct_path_peaks(power: np.ndarray, strength: np.ndarray, grid: Grid, rel_threshold: float = 0.5,
@@ -146,6 +147,8 @@ def pick_direct_path_peaks(power: np.ndarray, strength: np.ndarray, grid: Grid, 
     ``strength`` (a beamformer power on the same grid, which spurious subspace peaks lack) is at least
     ``rel_threshold`` of the strongest candidate; the earliest in range wins. Falls back to the global maximum."""
     ii, jj = local_maxima_2d(power, grid.periodic)
+    i_best: int | np.intp
+    j_best: int | np.intp
     if ii.size == 0:
         i_best, j_best = np.unravel_index(int(np.argmax(power)), power.shape)
     else:
