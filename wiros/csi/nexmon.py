@@ -322,9 +322,8 @@ def encode_datagram_4366c0(csi: np.ndarray, *, mac: str, seq: int, core: int, ns
 # Vectorised batch decode (captures): columnar output, bad datagrams counted by reason.
 
 @dataclass
-class DatagramBatch:
-    """Columnar decode of many datagrams of one bandwidth. Row i is one datagram; ``csi`` is (M, nfft), firmware
-    order. ``rssi_dbm`` is NaN where the old header format carries none."""
+class _HeaderColumns:
+    """The per-datagram header columns shared by :class:`DatagramBatch` and :class:`PackedBatch`."""
 
     t: np.ndarray
     src: np.ndarray          # str
@@ -338,6 +337,13 @@ class DatagramBatch:
     chip: np.ndarray         # str
     rssi_dbm: np.ndarray     # float, NaN = not carried
     fc: np.ndarray
+
+
+@dataclass
+class DatagramBatch(_HeaderColumns):
+    """Columnar decode of many datagrams of one bandwidth. Row i is one datagram; ``csi`` is (M, nfft), firmware
+    order. ``rssi_dbm`` is NaN where the old header format carries none."""
+
     csi: np.ndarray
 
     def __len__(self) -> int:
@@ -359,22 +365,10 @@ _HDR_DTYPE = np.dtype([("m0", "u1"), ("m1", "u1"), ("rssi", "i1"), ("fc", "u1"),
 
 
 @dataclass
-class PackedBatch:
+class PackedBatch(_HeaderColumns):
     """Validated datagrams of one bandwidth whose CSI is still packed: every column of :class:`DatagramBatch` but
     ``csi``, which :meth:`unpack` (all rows) or :meth:`iter_csi` (in chunks, one reused buffer) decode on demand."""
 
-    t: np.ndarray
-    src: np.ndarray          # str
-    mac: np.ndarray          # str
-    seq: np.ndarray
-    core: np.ndarray
-    nss: np.ndarray
-    chanspec: np.ndarray
-    chan: np.ndarray
-    bw_mhz: np.ndarray
-    chip: np.ndarray         # str
-    rssi_dbm: np.ndarray     # float, NaN = not carried
-    fc: np.ndarray
     nfft: int
     autoscale: bool
     chip_names: tuple[str, ...]  # the distinct values of ``chip``
