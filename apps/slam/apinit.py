@@ -144,6 +144,41 @@ def _parallax(points_m: np.ndarray, xy_m: np.ndarray) -> float:
     return float(2 * np.pi - gaps.max())
 
 
+def ray_region_radius_m(xy_m: np.ndarray, robot_xy_m: np.ndarray, robot_world_dir_rad: np.ndarray,
+                        robot_sigma_rad: np.ndarray, weight: float = 1.0, *, margin_m: float = 35.0,
+                        n_cells: int = 60, chi2: float = 6.18) -> float:
+    """How far (m) from ``xy_m`` the robot-side rays still place the AP: the largest distance of a point whose
+    robust (Cauchy) cost is within ``chi2`` of the best, the cost of each ray counted ``weight`` times (effective
+    number of independent rays over rays given). A parallax check that does not trust ``xy_m``: a well-determined
+    AP gives a small radius, rays that leave the range open (or a second minimum) a large one.
+
+    The cost is evaluated at ``xy_m`` and on a grid over the robot positions plus ``margin_m`` on every side
+    (``n_cells`` cells along its longer side, at least 0.5 m); a cell counts from its nearest corner to ``xy_m``.
+    inf without rays.
+    """
+    rp = np.asarray(robot_xy_m, float).reshape(-1, 2)
+    if len(rp) < 2:
+        return float("inf")
+    rdir = np.asarray(robot_world_dir_rad, float).reshape(-1)
+    rsig = np.asarray(robot_sigma_rad, float).reshape(-1)
+    xy = np.asarray(xy_m, float).reshape(2)
+    lo = np.minimum(rp.min(0), xy) - margin_m
+    hi = np.maximum(rp.max(0), xy) + margin_m
+    cell_m = max(0.5, float(np.max(hi - lo)) / n_cells)
+    gx = np.arange(lo[0], hi[0] + cell_m, cell_m)
+    gy = np.arange(lo[1], hi[1] + cell_m, cell_m)
+    pts = np.vstack([xy[None, :], np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)])
+    cost = np.zeros(len(pts))
+    for i in range(0, len(rp), 32):          # chunks of rays keep the temporaries small
+        d = pts[:, None, :] - rp[None, i:i + 32, :]
+        z = np.asarray(wrap_angle(np.arctan2(d[..., 1], d[..., 0]) - rdir[None, i:i + 32])) / rsig[None, i:i + 32]
+        cost += np.sum(CAUCHY_C ** 2 * np.log1p((z / CAUCHY_C) ** 2), axis=1)
+    cost *= weight
+    near = cost - cost.min() <= chi2
+    dist = np.hypot(*(pts[near] - xy[None, :]).T)
+    return float(max(0.0, np.max(dist) - cell_m / np.sqrt(2.0)))
+
+
 def init_ap_pose(robot_xy_m: np.ndarray, robot_world_dir_rad: np.ndarray, robot_sigma_rad: np.ndarray,
                  ap_robot_xy_m: np.ndarray, ap_local_rad: np.ndarray, ap_sigma_rad: np.ndarray,
                  ap_array_linear: bool = False) -> ApInitResult | None:

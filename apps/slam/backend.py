@@ -19,15 +19,31 @@ Model:
   and an M-estimator (Cauchy by default) on every bearing factor.
 - New APs: bearings are buffered until a multi-ray intersection has enough parallax (:mod:`wiros_slam.apinit`); the AP
   then enters with a weak prior (or the APS YAML prior when asked), so iSAM2 never sees an indeterminate system.
+
+Real bearing errors (issue #15; :meth:`SlamConfig.before_issue15` turns all of this off):
+
+- Correlation: a link's errors persist over metres of travel, so its bearings are not independent. Each one counts
+  as 1/κ of an independent bearing, κ from the robot's travel since the link's previous one
+  (``bearing_corr_length_m``, ``bearing_corr_frac``): its sigma is inflated by √κ while the kernel and the gate
+  keep the per-bearing scale. The AP initialisation counts its rays the same way, and an AP enters only once its
+  robot-side rays place it within ``init_max_region_m`` (:func:`wiros_slam.apinit.ray_region_radius_m`).
+- Per-link bias: the AP-side bearings' constant bias is the AP's (unknown) yaw. The robot-side bearings of AP ``j``
+  get a bias state ``d<j,·>`` (prior ``link_bias_sigma_rad``), one per pass by the AP, chained from pass to pass,
+  through native factors only: a robot-side bearing is a ``BearingFactorPose2`` from a sensor pose ``v<j,k>`` (the
+  keyframe turned by the bias, one per ``sensor_pose_spacing_m`` of travel) tied to ``x<k>`` and ``d`` exactly
+  (:func:`_sensor_pose_factors`).
+- Re-anchoring: far, consistent fixes are not taken for a kidnap while the AP-side bearings held meanwhile fit the
+  map's pose better than the fixes' (``reanchor_check_bearings``).
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import gtsam
 import numpy as np
@@ -36,11 +52,24 @@ from wiros.convention import wrap_angle
 from wiros.errors import ParameterError
 from wiros.factors import CENTRED, ArrayMount, bearing_factor, weak_pose_prior
 
-from .apinit import init_ap_pose
+from .apinit import init_ap_pose, ray_region_radius_m
 
 X = gtsam.symbol_shorthand.X
 A = gtsam.symbol_shorthand.A
 BIAS = gtsam.symbol_shorthand.B(0)     # odometry heading bias (rad per metre), a gtsam Vector of size 1
+# robot-side bias of AP j's bearings (SlamConfig.link_bias_sigma_rad): one bias D(j·_V_STRIDE + k) (rad, Vector of
+# size 1) per pass by the AP (k: its first sensor pose), chained from pass to pass, and at each of its sensor-pose
+# keyframes k the sensor pose V(j·_V_STRIDE + k) (Pose2): keyframe k turned by the pass's bias
+D = gtsam.symbol_shorthand.D
+V = gtsam.symbol_shorthand.V
+_V_STRIDE = 1 << 40
+_VETO_MIN_BEARINGS = 4                 # AP-side bearings needed to veto a re-anchor (SlamConfig.reanchor_check_bearings)
+_VETO_MARGIN = 0.1                     # ... and their mean robust cost must favour the map by this much
+_SENSOR_YAW_RELIN_RAD = 0.1           # relinearisation threshold of the sensor poses' yaw and of their biases
+_PASS_GAP_M = 10.0                     # sensor poses of an AP this far apart belong to different passes
+_BIAS_CHAIN_FLOOR_RAD = 1e-4           # sigma of one step of the bias chain with no random walk (a constant bias)
+_TIE_SIGMA = 1e-3                      # (m, rad) of the sensor-pose ties: as good as a hard constraint
+_MAX_KAPPA = 1e3                       # cap of the correlation inflation (a robot standing still)
 _MAX_LINKS = 4096                      # links remembered for bearing_min_interval_s (least recently heard evicted)
 
 
@@ -106,6 +135,28 @@ def _odometry_factors(k1: int, k2: int, kb: int, delta: gtsam.Pose2, sigma_xy_m:
     return [translation, gtsam.LinearContainerFactor(yaw, lin)]
 
 
+def _sensor_pose_factors(kx: int, kv: int, kc: int, x_lin: gtsam.Pose2, c_lin_rad: float
+                         ) -> tuple[gtsam.Pose2, list[gtsam.NonlinearFactor]]:
+    """The sensor pose ``v = x · (0, 0, −c)`` of a robot keyframe ``x`` for one AP's robot-side bearings with that
+    AP's bias ``c``, as native factors; returns v's initial value and the factors.
+
+    A robot-side bearing ``z`` with bias is ``z = atan2(a − t) − θ − φ + c``: the native ``BearingFactorPose2`` from
+    ``v`` (yaw ``θ − c``) expresses it exactly. ``v`` is tied to ``x`` by a ``BetweenFactorPose2`` on the
+    translation (yaw row free) and by the exactly linear ``θ_v − θ_x + c = 0`` as a ``JacobianFactor`` in a
+    ``LinearContainerFactor`` (as the odometry's yaw, :func:`_odometry_factors`), both with ``_TIE_SIGMA``.
+    """
+    v_lin = x_lin.compose(gtsam.Pose2(0.0, 0.0, -c_lin_rad))
+    translation = gtsam.BetweenFactorPose2(kx, kv, gtsam.Pose2(0.0, 0.0, -c_lin_rad), gtsam.noiseModel.Diagonal.Sigmas(
+        np.array([_TIE_SIGMA, _TIE_SIGMA, _FREE_YAW_SIGMA_RAD])))
+    yaw = gtsam.JacobianFactor(kx, np.array([[0.0, 0.0, -1.0]]), kv, np.array([[0.0, 0.0, 1.0]]),
+                               kc, np.array([[1.0]]), np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, _TIE_SIGMA))
+    lin = gtsam.Values()
+    lin.insert(kx, x_lin)
+    lin.insert(kv, v_lin)
+    lin.insert(kc, np.array([c_lin_rad]))
+    return v_lin, [translation, gtsam.LinearContainerFactor(yaw, lin)]
+
+
 def _relinearize_thresholds(cfg: "SlamConfig") -> gtsam.ISAM2ThresholdMap:
     """Per-variable-type iSAM2 relinearisation thresholds (Pose2 tangent order x, y, yaw) for every key type used."""
     yaw = cfg.relinearize_threshold
@@ -115,6 +166,10 @@ def _relinearize_thresholds(cfg: "SlamConfig") -> gtsam.ISAM2ThresholdMap:
     for chr_ in (chr(gtsam.Symbol(X(0)).chr()), chr(gtsam.Symbol(A(0)).chr())):
         thresholds.insert((chr_, np.array([xy, xy, yaw])))
     thresholds.insert((chr(gtsam.Symbol(BIAS).chr()), np.array([yaw])))
+    # a sensor pose's yaw enters its bearings linearly (only their xy Jacobian turns with it); its bias D only
+    # linear factors: neither needs relinearising for small changes
+    thresholds.insert((chr(gtsam.Symbol(V(0)).chr()), np.array([xy, xy, _SENSOR_YAW_RELIN_RAD])))
+    thresholds.insert((chr(gtsam.Symbol(D(0)).chr()), np.array([_SENSOR_YAW_RELIN_RAD])))
     return thresholds
 
 
@@ -130,6 +185,13 @@ def _rigid_fit_2d(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, 
     return rot, shift, float(np.sqrt(np.mean(np.sum(res ** 2, 1))))
 
 
+def _world_xy_cov(yaw_rad: float, cov_tangent: np.ndarray) -> np.ndarray:
+    """The xy block of a Pose2 tangent-space covariance rotated into the world frame (first order)."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    r = np.array([[c, -s], [s, c]])
+    return r @ np.asarray(cov_tangent)[:2, :2] @ r.T
+
+
 class BearingLike(Protocol):
     """What the back end reads from a bearing (``wiros.bearing.types.Bearing`` fits)."""
 
@@ -143,7 +205,9 @@ class BearingLike(Protocol):
 
 @dataclass
 class SlamConfig:
-    """Tuning of :class:`SlamBackend`. Defaults suit a ground robot at ~0.5 m/s with ~7° median bearing error."""
+    """Tuning of :class:`SlamBackend`. Defaults suit a ground robot at ~0.5 m/s with ~7° median bearing error and
+    the error structure of real WiROS bearings (per-link bias, errors correlated over metres of travel: the
+    ``wiros_real`` model of :mod:`wiros.sim.bearing_errors`, bench/RESULTS.md "SLAM under real bearing errors")."""
 
     kf_dist_m: float = 0.5
     kf_angle_rad: float = np.deg2rad(20.0)
@@ -168,7 +232,7 @@ class SlamConfig:
     gate_after_factors: int = 40           # gate an AP's bearings only once it has this many factors
     init_min_bearings: int = 30
     init_min_parallax_rad: float = np.deg2rad(30.0)
-    init_max_sigma_m: float = 0.75
+    init_max_sigma_m: float = 3.0          # (with bearing_corr_length_m, the fit's sigma counts correlated bearings)
     init_min_inlier_frac: float = 0.7
     init_max_obs: int = 400                # the initialisation uses at most about this many buffered bearings
     init_every: int = 10                   # retry the AP initialisation every this many new buffered bearings
@@ -191,6 +255,9 @@ class SlamConfig:
     relinearize_threshold: float = 0.02
     relinearize_threshold_xy_m: float | None = 0.1
     relinearize_skip: int = 5
+    # iSAM2 checks the relinearisation thresholds only in the part of the Bayes tree an update touches (its
+    # enablePartialRelinearizationCheck): the bias states of the APs sit in every top clique
+    relinearize_partial_check: bool = True
     extra_updates_on_init: int = 3
     cov_refresh_keyframes: int = 10
     reanchor_jump_m: float = 4.0           # a relocalization fix this far from the SLAM pose ...
@@ -198,6 +265,38 @@ class SlamConfig:
     reanchor_max_spread_m: float = 2.0     # ... the fixes of that window agree with the odometry within this
     reanchor_jump_sigmas: float = 3.0      # ... only fixes whose jump exceeds this many of their own sigmas count
     reanchor_min_ap_dist_m: float = 1.5    # ... and none within this of an AP (mapped or known): ill-conditioned
+    # ... and not when the AP-side bearings held meanwhile fit the map's pose better than the fixes' (a fix source
+    # misled for seconds by a reflection on one of its links is not a kidnap)
+    reanchor_check_bearings: bool = True
+    # --- real bearing errors (issue #15; before_issue15() turns these off). Defaults: the fit of the real WiROS
+    # recording (bench/RESULTS.md "Real bearing-error model": slow part 3.3 m, about half the variance) ---
+    # errors correlated over this much robot travel: a link's bearing d metres after its previous one counts as
+    # 1/κ of an independent one, κ = (1 − f) + f·(1 + ρ)/(1 − ρ), ρ = exp(−d / L) (its sigma is inflated by √κ; the
+    # robust kernel and the innovation gate keep the per-bearing scale). 0 = every bearing independent
+    bearing_corr_length_m: float = 3.3
+    bearing_corr_frac: float = 0.5         # f: the fraction of a bearing's error variance that is so correlated
+    # a constant bias of each AP's robot-side bearings, estimated as a state with this prior sigma (0 = none). The
+    # AP-side bearings' bias is absorbed by the AP's own (unknown) yaw; each bearing's own sigma is then taken
+    # without it (sqrt(sigma² − this²), at least sigma / 2)
+    link_bias_sigma_rad: float = np.deg2rad(5.9)
+    # ... its robot-side bearings then attach to one keyframe ("sensor pose") per this much travel (0 = each to its
+    # nearest keyframe): every sensor pose is one more variable
+    sensor_pose_spacing_m: float = 2.0
+    link_bias_walk_rad_per_sqrt_m: float = 0.0   # ... and drift by this random walk from one pass to the next
+    # an AP is initialised only once its robot-side rays place it within this radius (m) of the fit at 2 sigma,
+    # their information counted with bearing_corr_length_m (apinit.ray_region_radius_m; 0 = no check): rays from a
+    # few metres of travel leave the range open, and correlated errors make a false intersection look precise
+    init_max_region_m: float = 10.0
+
+    @classmethod
+    def before_issue15(cls, **overrides) -> "SlamConfig":
+        """The back end as it was before the real-bearing-error changes of issue #15 (A/B benchmarks): those
+        features off and ``init_max_sigma_m`` 0.75; ``overrides`` as in the constructor."""
+        kw: dict[str, Any] = dict(bearing_corr_length_m=0.0, link_bias_sigma_rad=0.0, init_max_region_m=0.0,
+                                  init_max_sigma_m=0.75, relinearize_partial_check=False,
+                                  reanchor_check_bearings=False)
+        kw.update(overrides)
+        return cls(**kw)
 
     def __post_init__(self) -> None:
         if self.heading_bias_factor not in ("native", "custom"):
@@ -213,6 +312,12 @@ class SlamConfig:
                 raise ParameterError(f"{name} must be > 0, got {v!r}")
         if not self.bearing_min_interval_s >= 0:
             raise ParameterError(f"bearing_min_interval_s must be >= 0, got {self.bearing_min_interval_s!r}")
+        for name in ("bearing_corr_length_m", "link_bias_sigma_rad", "sensor_pose_spacing_m",
+                     "link_bias_walk_rad_per_sqrt_m", "init_max_region_m"):
+            if not getattr(self, name) >= 0:
+                raise ParameterError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.bearing_corr_frac <= 1.0:
+            raise ParameterError(f"bearing_corr_frac must be in [0, 1], got {self.bearing_corr_frac!r}")
 
 
 @dataclass
@@ -237,6 +342,7 @@ class _Obs:
     local_rad: float        # AoA in the receiving array's frame (robot array or AP array)
     sigma_rad: float
     linear: bool
+    kappa: float = 1.0      # correlation inflation of the information (see SlamConfig.bearing_corr_length_m)
 
 
 @dataclass
@@ -250,6 +356,12 @@ class _ApState:
     xy: np.ndarray | None = None
     yaw: float = 0.0
     cov: np.ndarray = field(default_factory=lambda: np.diag([100.0, 100.0, 10.0]))
+    bias_rad: float = 0.0                  # estimate of the robot-side bias (SlamConfig.link_bias_sigma_rad) ...
+    bias_key: int | None = None            # ... its latest state D
+    bias_dist_m: float = 0.0               # ... the path length where it starts
+    sensor_dist_m: float = 0.0             # path length of the latest sensor pose
+    sensor_kfs: set[int] = field(default_factory=set)    # keyframes with a sensor pose V for this AP
+    sensor_anchor: tuple[int, float] | None = None        # latest sensor-pose keyframe and its path length (m)
 
 
 class SlamBackend:
@@ -268,12 +380,15 @@ class SlamBackend:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(_relinearize_thresholds(self.cfg))
         params.relinearizeSkip = self.cfg.relinearize_skip
+        params.enablePartialRelinearizationCheck = self.cfg.relinearize_partial_check
         self.isam = gtsam.ISAM2(params)
         self._graph = gtsam.NonlinearFactorGraph()
         self._values = gtsam.Values()
         # odometry samples (all) and keyframes
         self._odom_t: list[float] = []
         self._odom_pose: list[gtsam.Pose2] = []
+        self._odom_dist: list[float] = []          # cumulative odometry path length (m)
+        self._link_last_dist: dict[tuple[str, str, bool], float] = {}   # see bearing_corr_length_m
         self.kf_t: list[float] = []
         self._kf_odom: list[gtsam.Pose2] = []
         self._kf_est: list[gtsam.Pose2] = []       # latest estimate of each keyframe (refreshed lazily)
@@ -292,7 +407,7 @@ class SlamBackend:
         self.stats: dict[str, int] = {k: 0 for k in (
             "bearings_in", "thinned", "robot_side", "ap_side", "dropped_unmatched", "dropped_rssi", "dropped_before_odom",
             "dropped_bad_value", "dropped_suspect", "gated", "factors", "buffered", "ap_initialised", "fixes_in",
-            "fixes_untrusted", "reanchors")}
+            "fixes_untrusted", "reanchors", "reanchors_vetoed")}
 
     # ------------------------------------------------------------------ inputs
     def add_odometry(self, t: float, x: float, y: float, yaw: float) -> int | None:
@@ -303,6 +418,9 @@ class SlamBackend:
         if self._odom_t and t <= self._odom_t[-1]:
             return None
         pose = gtsam.Pose2(x, y, yaw)
+        self._odom_dist.append(self._odom_dist[-1] + float(np.hypot(x - self._odom_pose[-1].x(),
+                                                                    y - self._odom_pose[-1].y()))
+                               if self._odom_pose else 0.0)
         self._odom_t.append(t)
         self._odom_pose.append(pose)
         new_kf = None
@@ -409,6 +527,14 @@ class SlamBackend:
         if spread > self.cfg.reanchor_max_spread_m:
             self._fixes = self._fixes[len(self._fixes) // 2:]     # not consistent yet: keep the newer half
             return False
+        if self.cfg.reanchor_check_bearings and self._held_bearings_favour_map(
+                gtsam.Pose2(float(shift[0]), float(shift[1]), rot)):
+            # the robot's own bearings still agree with the map, not with the fixes: a wrong fix source (e.g. a
+            # reflection on one of its links for a few seconds), not a kidnap
+            self.stats["reanchors_vetoed"] += 1
+            self._fixes.clear()
+            self._suspect_since = None
+            return False
         moved = float(np.max(np.hypot(*(odo - odo.mean(0)).T))) if len(odo) > 1 else 0.0
         s_xy = max(float(np.sqrt(max(np.trace(self._fixes[-1][2]) / 2, 0.0))), spread, 0.3)
         s_yaw = float(min(np.pi, np.arctan2(2.0 * s_xy, moved))) if moved > 0 else float(np.pi)
@@ -423,6 +549,36 @@ class SlamBackend:
         self._suspect_since = None
         self.stats["reanchors"] += 1
         return True
+
+    def _held_bearings_favour_map(self, fix_map_to_odom: gtsam.Pose2) -> bool:
+        """Do the AP-side bearings held since the first far fix fit the current map pose better than the pose the
+        fixes imply (``fix_map_to_odom`` ∘ odometry), by ``_VETO_MARGIN`` per bearing? Robust (Cauchy) cost of their
+        residuals against the initialised APs; AP-side bearings locate the robot without its heading, which the
+        fixes barely determine. Needs ``_VETO_MIN_BEARINGS`` bearings, else False (no evidence either way)."""
+        assert self._suspect_since is not None
+        cur = self.map_to_odom()
+        costs = np.zeros(2)
+        n = 0
+        for t, _, b in self._pending:
+            if t < self._suspect_since or t > self._odom_t[-1]:
+                continue
+            cls = self._classify(b)
+            if cls is None or cls[1] or not cls[0].initialised:
+                continue
+            ap = cls[0]
+            apx = ap.xy
+            assert apx is not None
+            odom = self._odom_at(t)
+            sigma = max(self.cfg.bearing_sigma_min_rad, float(b.sigma_aoa_rad) if np.isfinite(
+                getattr(b, "sigma_aoa_rad", np.nan)) else np.deg2rad(10.0))
+            o = _Obs(False, 0, gtsam.Pose2(), float(wrap_angle(b.aoa_rad)), sigma, ap.spec.array_linear)
+            for i, m2o in enumerate((cur, fix_map_to_odom)):
+                p = m2o.compose(odom).compose(self.cfg.robot_mount.pose2())
+                pred = float(wrap_angle(np.arctan2(p.y() - apx[1], p.x() - apx[0]) - ap.yaw))
+                r = float(wrap_angle(self._pick_twin(o, pred) - pred)) / (self.cfg.robust_k * sigma)
+                costs[i] += np.log1p(r * r)
+            n += 1
+        return n >= _VETO_MIN_BEARINGS and bool(costs[1] - costs[0] > _VETO_MARGIN * n)
 
     def _near_ap(self, xy: np.ndarray) -> bool:
         """Is ``xy`` within ``reanchor_min_ap_dist_m`` of an AP (its SLAM estimate, or its APS position)?"""
@@ -491,6 +647,22 @@ class SlamBackend:
                 out[s.spec.id] = (np.array([p.x(), p.y()]), float(p.theta()), np.asarray(cov))
         return out
 
+    def keyframe_position_covariances(self, ks: list[int]) -> np.ndarray:
+        """(len(ks), 2, 2) marginal covariances (m²) of keyframes ``ks``' positions, in the map frame.
+
+        (GTSAM's Pose2 marginals are in the body-frame tangent: the xy block is rotated by the estimated yaw.)"""
+        self._refresh_estimates()
+        return np.array([_world_xy_cov(self._kf_est[k].theta(), np.asarray(self.isam.marginalCovariance(X(k))))
+                         for k in ks]).reshape(-1, 2, 2)
+
+    def ap_position_covariance(self, ap_id: str) -> np.ndarray:
+        """2x2 marginal covariance (m², map frame) of an initialised AP's position."""
+        s = next((s for s in self.aps if s.spec.id == ap_id), None)
+        if s is None or not s.initialised:
+            raise ParameterError(f"AP {ap_id!r} is not in the map")
+        p = self.isam.calculateEstimatePose2(A(s.index))
+        return _world_xy_cov(p.theta(), np.asarray(self.isam.marginalCovariance(A(s.index))))
+
     # ------------------------------------------------------------------ internals
     def _add_keyframe(self, t: float, odom: gtsam.Pose2, first: bool = False,
                       anchor: tuple[float, gtsam.Pose2, np.ndarray] | None = None) -> int:
@@ -544,6 +716,20 @@ class SlamBackend:
         s = (t - t0) / (t1 - t0)
         return p0.compose(gtsam.Pose2.Expmap(s * gtsam.Pose2.Logmap(p0.between(p1))))
 
+    def _dist_at(self, t: float) -> float:
+        return float(np.interp(t, self._odom_t, self._odom_dist))
+
+    def _kappa(self, link: tuple[str, str, bool], dist_m: float) -> float:
+        """Correlation inflation of a link's new bearing at path length ``dist_m`` (1 = independent)."""
+        length = self.cfg.bearing_corr_length_m
+        last = self._link_last_dist.get(link)
+        self._link_last_dist[link] = dist_m
+        if length <= 0 or last is None:
+            return 1.0
+        rho = float(np.exp(-max(dist_m - last, 0.0) / length))
+        f = self.cfg.bearing_corr_frac
+        return float(min((1.0 - f) + f * (1.0 + rho) / max(1.0 - rho, 1e-12), _MAX_KAPPA))
+
     def _drain_pending(self) -> None:
         if not self._odom_t:
             return
@@ -584,14 +770,22 @@ class SlamBackend:
         i = bisect.bisect_left(kt, b.t)
         k = i if i < len(kt) and (i == 0 or kt[i] - b.t < b.t - kt[i - 1]) else max(i - 1, 0)
         k = self._same_segment(k, b.t)
-        delta = self._kf_odom[k].between(self._odom_at(b.t))
         sig = float(b.sigma_aoa_rad) if np.isfinite(getattr(b, "sigma_aoa_rad", np.nan)) else np.deg2rad(10.0)
-        obs = [self._make_obs(robot_side, k, delta, float(b.aoa_rad), sig, ap)]
+        dist = self._dist_at(b.t)
+        odom_t = self._odom_at(b.t)
+
+        def obs_at(rs: bool, angle: float, sigma: float) -> _Obs:
+            kk = self._sensor_kf(ap, k, dist) if rs else k
+            return self._make_obs(rs, kk, self._kf_odom[kk].between(odom_t), angle, sigma, ap)
+
+        obs = [obs_at(robot_side, float(b.aoa_rad), sig)]
+        obs[0].kappa = self._kappa((str(b.rx_id), str(b.txmac).lower(), False), dist)
         aod = getattr(b, "aod_rad", None)
         if aod is not None and np.isfinite(aod):
             s_aod = getattr(b, "sigma_aod_rad", None)
             s_aod = float(s_aod) if s_aod is not None and np.isfinite(s_aod) else sig
-            obs.append(self._make_obs(not robot_side, k, delta, float(aod), s_aod, ap))
+            obs.append(obs_at(not robot_side, float(aod), s_aod))
+            obs[1].kappa = self._kappa((str(b.rx_id), str(b.txmac).lower(), True), dist)
         for o in obs:
             self.stats["robot_side" if o.robot_side else "ap_side"] += 1
             if ap.initialised:
@@ -604,6 +798,19 @@ class SlamBackend:
         if not ap.initialised and ap.n_since_try >= max(self.cfg.init_every, len(ap.buffer) // 10):
             ap.n_since_try = 0
             self._try_init(ap)
+
+    def _sensor_kf(self, ap: _ApState, k: int, dist_m: float) -> int:
+        """The keyframe a robot-side bearing of ``ap`` attaches to: with the bias state, the AP's latest sensor-pose
+        keyframe while the robot is within ``sensor_pose_spacing_m`` of it (same segment), else ``k``."""
+        spacing = self.cfg.sensor_pose_spacing_m
+        if self.cfg.link_bias_sigma_rad <= 0 or spacing <= 0:
+            return k
+        anchor = ap.sensor_anchor
+        if (anchor is not None and 0.0 <= dist_m - anchor[1] < spacing
+                and self._same_segment(anchor[0], self.kf_t[k]) == anchor[0]):
+            return anchor[0]
+        ap.sensor_anchor = (k, self._dist_at(self.kf_t[k]))
+        return k
 
     def _same_segment(self, k: int, t: float) -> int:
         """Keyframe ``k`` moved into the segment that contains time ``t`` (never attach across a re-anchor)."""
@@ -639,11 +846,13 @@ class SlamBackend:
         rng = max(float(np.hypot(apx[0] - ant_t.x(), apx[1] - ant_t.y())), 0.3)
         pos_var = 0.5 * (np.trace(ap.cov[:2, :2]) + np.trace(self._rob_cov[:2, :2]))
         if o.robot_side:
-            pred_t = float(wrap_angle(np.arctan2(apx[1] - ant_t.y(), apx[0] - ant_t.x()) - ant_t.theta()))
+            c = ap.bias_rad if self.cfg.link_bias_sigma_rad > 0 else 0.0     # the link's bias, as estimated
+            pred_t = float(wrap_angle(np.arctan2(apx[1] - ant_t.y(), apx[0] - ant_t.x()) - ant_t.theta() + c))
             meas_t = self._pick_twin(o, pred_t)
-            hit = ant_t.transformFrom(rng * np.array([np.cos(meas_t), np.sin(meas_t)]))   # point on the ray (world)
+            ray = meas_t - c
+            hit = ant_t.transformFrom(rng * np.array([np.cos(ray), np.sin(ray)]))   # point on the ray (world)
             loc = ant_k.transformTo(np.asarray(hit))
-            meas = float(np.arctan2(loc[1], loc[0]))
+            meas = float(np.arctan2(loc[1], loc[0])) + c
             pred_var = pos_var / rng ** 2 + self._rob_cov[2, 2]
         else:
             pred_t = float(wrap_angle(np.arctan2(ant_t.y() - apx[1], ant_t.x() - apx[0]) - ap.yaw))
@@ -669,16 +878,52 @@ class SlamBackend:
             self.stats["gated"] += 1
             return False
         robust = None if self.cfg.robust == "none" else self.cfg.robust
-        if o.robot_side:
-            f = bearing_factor(X(o.kf), A(ap.index), meas, o.sigma_rad, observer_mount=self.cfg.robot_mount,
-                               robust=robust, robust_k=self.cfg.robust_k)
+        # information divided by kappa; the kernel keeps its threshold at robust_k per-bearing sigmas
+        root = float(np.sqrt(o.kappa))
+        sigma = o.sigma_rad
+        if self.cfg.link_bias_sigma_rad > 0:
+            # the reported sigma includes the link's bias, which the bias state (robot side) or the AP yaw carries
+            sigma = float(np.sqrt(max(sigma ** 2 - self.cfg.link_bias_sigma_rad ** 2, 0.25 * sigma ** 2)))
+        sigma, robust_k = sigma * root, self.cfg.robust_k * o.sigma_rad / sigma
+        if o.robot_side and self.cfg.link_bias_sigma_rad > 0:
+            f = bearing_factor(self._sensor_pose(ap, o.kf), A(ap.index), meas, sigma,
+                               observer_mount=self.cfg.robot_mount, robust=robust, robust_k=robust_k)
+        elif o.robot_side:
+            f = bearing_factor(X(o.kf), A(ap.index), meas, sigma, observer_mount=self.cfg.robot_mount,
+                               robust=robust, robust_k=robust_k)
         else:
-            f = bearing_factor(A(ap.index), X(o.kf), meas, o.sigma_rad, target_lever_arm_m=self.cfg.robot_mount.lever_arm_m,
-                               robust=robust, robust_k=self.cfg.robust_k)
+            f = bearing_factor(A(ap.index), X(o.kf), meas, sigma, target_lever_arm_m=self.cfg.robot_mount.lever_arm_m,
+                               robust=robust, robust_k=robust_k)
         self._graph.add(f)
         ap.n_factors += 1
         self.stats["factors"] += 1
         return True
+
+    def _sensor_pose(self, ap: _ApState, k: int) -> int:
+        """The key of keyframe ``k``'s sensor pose for ``ap``'s robot-side bearings (created on first use)."""
+        kv = V(ap.index * _V_STRIDE + k)
+        if k in ap.sensor_kfs:
+            return kv
+        dist = self._dist_at(self.kf_t[k])
+        if ap.bias_key is None or abs(dist - ap.sensor_dist_m) > _PASS_GAP_M:
+            # a new pass: a new bias state, equal to the previous pass's (up to the random walk)
+            kd = D(ap.index * _V_STRIDE + k)
+            self._values.insert(kd, np.array([ap.bias_rad]))
+            if ap.bias_key is None:
+                self._graph.add(gtsam.PriorFactorVector(kd, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(
+                    1, self.cfg.link_bias_sigma_rad)))
+            else:
+                walk = self.cfg.link_bias_walk_rad_per_sqrt_m ** 2 * abs(dist - ap.bias_dist_m)
+                self._graph.add(gtsam.BetweenFactorVector(ap.bias_key, kd, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(
+                    1, float(np.sqrt(walk + _BIAS_CHAIN_FLOOR_RAD ** 2)))))
+            ap.bias_key, ap.bias_dist_m = kd, dist
+        v_lin, factors = _sensor_pose_factors(X(k), kv, ap.bias_key, self._kf_pose(k), ap.bias_rad)
+        self._values.insert(kv, v_lin)
+        for f in factors:
+            self._graph.add(f)
+        ap.sensor_kfs.add(k)
+        ap.sensor_dist_m = dist
+        return kv
 
     def _try_init(self, ap: _ApState) -> None:
         step = max(1, len(ap.buffer) // self.cfg.init_max_obs)      # bounded cost: an even subsample
@@ -716,10 +961,24 @@ class SlamBackend:
                 np.array([[pose_t(o).x(), pose_t(o).y()] for o in aps]).reshape(-1, 2),
                 np.array([o.local_rad for o in aps]), np.array([o.sigma_rad for o in aps]),
                 ap.spec.array_linear)
+            # the fit counts its bearings as independent: correlated ones carry 1/kappa of the information each
+            n_eff = float(sum(1.0 / o.kappa for o in ap.buffer))
+            infl = float(np.sqrt(max(1.0, (len(rob) + len(aps)) / max(n_eff, 1e-9))))
+            if res is not None:
+                res = dataclasses.replace(res, sigma_xy_m=res.sigma_xy_m * infl)
             if (res is None or res.sigma_xy_m > self.cfg.init_max_sigma_m
                     or res.parallax_rad < self.cfg.init_min_parallax_rad
                     or res.n_inliers < self.cfg.init_min_inlier_frac * res.n_total):
                 return
+            if self.cfg.init_max_region_m > 0:
+                sub = rob[::max(1, len(rob) // 48)]
+                n_eff_rob = float(sum(1.0 / o.kappa for o in ap.buffer if o.robot_side))
+                sp = [pose_t(o) for o in sub]
+                radius = ray_region_radius_m(res.xy_m, np.array([[p.x(), p.y()] for p in sp]).reshape(-1, 2),
+                                             np.array([p.theta() + o.local_rad for p, o in zip(sp, sub)]),
+                                             np.array([o.sigma_rad for o in sub]), min(1.0, n_eff_rob / max(len(sub), 1)))
+                if radius > self.cfg.init_max_region_m:
+                    return
             xy, yaw, sigma_xy = res.xy_m, res.yaw_rad, res.sigma_xy_m
         ap.xy = np.asarray(xy, float)
         ap.yaw = float(yaw)
@@ -757,6 +1016,8 @@ class SlamBackend:
             if s.initialised:
                 p = self.isam.calculateEstimatePose2(A(s.index))
                 s.xy, s.yaw = np.array([p.x(), p.y()]), float(p.theta())
+                if s.bias_key is not None:
+                    s.bias_rad = float(self.isam.calculateEstimateVector(s.bias_key)[0])
         if k % self.cfg.cov_refresh_keyframes == 0:
             self._rob_cov = np.asarray(self.isam.marginalCovariance(X(k)))
             for s in self.aps:

@@ -6,16 +6,26 @@ AP-side, :mod:`wiros.convention`) plus a heavy-tailed error like the real WiROS 
 about 7°): a mixture of a Gaussian core (σ = 9.2°, 90 %) and uniform outliers over the circle (10 %). Linear AP
 arrays report the front twin (``fold_to_front``), as real ones do. Odometry drift comes from
 :func:`wiros.sim.motion.odometry` (noise on increments + a heading bias per metre).
+
+``make_run(errors="wiros_real")`` (or a :class:`~wiros.sim.bearing_errors.BearingErrorModel`) draws the bearings
+from the error model fitted to the real WiROS recording instead (issue #15): per-link bias and scale, a slow
+heavy-tailed part correlated over metres of the robot's travel, a fast part, and for the linear AP arrays the
+front/back fold and end-fire mirror flips. The robot-side and AP-side bearings of each AP are separate links, each
+seeded from (seed, rx_id, tx MAC) as in ``wiros sim --bearing-errors``; their reported sigma is the model's robust
+1-sigma. The model covers AoA only: no AoD, as in the heavy-tailed runs.
 """
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from wiros.bearing.types import Bearing
 from wiros.convention import fold_to_front, local_bearing, wrap_angle, wrap_angle_array
+from wiros.sim.bearing_errors import BearingErrorModel, path_distance_m
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, waypoint_trajectory
 
 from .backend import ApSpec
@@ -60,11 +70,31 @@ def bearing_error_rad(rng: np.random.Generator, n: int, core_sigma_rad: float = 
     return err
 
 
+def _link_rng(seed: int, rx_id: str, tx_mac: str) -> np.random.Generator:
+    """The generator of one link's model errors: the recipe of ``wiros sim --bearing-errors``
+    (:func:`wiros.sim.bearing_errors.write_model_bearings`)."""
+    return np.random.default_rng([int(seed), 15, zlib.crc32(rx_id.encode()), zlib.crc32(tx_mac.encode())])
+
+
+@lru_cache(maxsize=8)
+def _robust_sigma_rad(model: BearingErrorModel) -> float:
+    return float(np.deg2rad(model.sigma_deg("robust")))
+
+
 def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_dt_s: float = 0.05,
              ping_hz: float = 2.0, max_range_m: float = 30.0, core_sigma_deg: float = 9.2,
              outlier_frac: float = 0.10, reported_sigma_deg: float = 9.0, error_corr_time_s: float = 0.0,
-             odom_noise: OdometryNoise | None = None) -> SyntheticRun:
-    """Simulate ``loops`` laps of the office loop; each AP is pinged at ``ping_hz`` when within ``max_range_m``."""
+             odom_noise: OdometryNoise | None = None,
+             errors: str | BearingErrorModel = "heavy_tailed") -> SyntheticRun:
+    """Simulate ``loops`` laps of the office loop; each AP is pinged at ``ping_hz`` when within ``max_range_m``.
+
+    ``errors``: ``"heavy_tailed"`` (the default: Gaussian core ``core_sigma_deg`` + ``outlier_frac`` uniform
+    outliers, optionally AR(1) over ``error_corr_time_s``; reported sigma ``reported_sigma_deg``), or
+    ``"wiros_real"`` / a :class:`~wiros.sim.bearing_errors.BearingErrorModel` (module docstring; the heavy-tailed
+    parameters are then unused, the reported sigma is the model's robust 1-sigma). The truth, odometry, ping times
+    and RSSI of a seed are the same for every error model.
+    """
+    model = None if isinstance(errors, str) and errors == "heavy_tailed" else BearingErrorModel.resolve(errors)
     rng = np.random.default_rng(seed)
     length = float(np.sum(np.linalg.norm(np.diff(LOOP_WAYPOINTS, axis=0), axis=1)))
     duration = loops * length / speed_mps * 1.08
@@ -76,7 +106,7 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
            for j, (x, y, yd, arr, _) in enumerate(AP_LAYOUT)]
     chans = [c for *_, c in AP_LAYOUT]
     bearings: list[Bearing] = []
-    sig = float(np.deg2rad(reported_sigma_deg))
+    sig = float(np.deg2rad(reported_sigma_deg)) if model is None else _robust_sigma_rad(model)
     rho = float(np.exp(-1.0 / (ping_hz * error_corr_time_s))) if error_corr_time_s > 0 else 0.0
     for j, ap in enumerate(aps):
         assert ap.xy_m is not None and ap.yaw_rad is not None      # the synthetic APs are surveyed
@@ -95,6 +125,12 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
         aoa_a = wrap_angle_array(aoa_a + bearing_error_rad(rng, n, np.deg2rad(core_sigma_deg), outlier_frac, rho))
         if ap.array_linear:
             aoa_a = np.asarray(fold_to_front(aoa_a))
+        if model is not None:       # (the heavy-tailed draws above keep the next APs' ping times unchanged)
+            dist = path_distance_m(t_ping, truth.t, truth.poses[:, :2])
+            aoa_r = model.measure(_link_rng(seed, ROBOT_ID, ap.mac), dist,
+                                  np.array([local_bearing(pi[:2], pi[2], ap.xy_m) for pi in p]), linear=False)
+            aoa_a = model.measure(_link_rng(seed, ap.rx_id, ROBOT_MAC), dist,
+                                  np.asarray(local_bearing(ap.xy_m, ap.yaw_rad, p[:, :2])), linear=ap.array_linear)
         for i in range(n):
             bearings.append(Bearing(t=float(t_ping[i]), rx_id=ROBOT_ID, txmac=ap.mac, chan=chans[j], bw_mhz=80,
                                     rssi_dbm=float(rssi[i]), aoa_rad=float(aoa_r[i]), sigma_aoa_rad=sig))
@@ -102,6 +138,23 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
                                     bw_mhz=80, rssi_dbm=float(rssi[i]), aoa_rad=float(aoa_a[i]), sigma_aoa_rad=sig))
     bearings.sort(key=lambda b: b.t)
     return SyntheticRun(truth, odom, bearings, aps)
+
+
+def odometry_config(noise: OdometryNoise | None = None, *, speed_mps: float = 0.5, odom_dt_s: float = 0.05,
+                    kf_dist_m: float = 0.5) -> dict[str, float]:
+    """The ``SlamConfig`` odometry sigmas that match :func:`make_run`'s simulated odometry (``noise``, default
+    :class:`~wiros.sim.motion.OdometryNoise`), derived from its noise model, not fitted: each ``odom_dt_s`` increment
+    of ``s = speed·dt`` metres carries independent noise, so a keyframe of ``kf_dist_m`` (``n = kf_dist / s``
+    increments) has ``sqrt(n)`` times one increment's (translation: ``trans_sigma_frac·s``, yaw:
+    ``rot_sigma_floor·s`` plus ``rot_sigma_per_rad`` of the turn spread over the increments); minima are half a
+    keyframe's. The packaged defaults are ~10x (translation) and ~4x (yaw) looser, as suits a real robot's wheels."""
+    noise = noise or OdometryNoise()
+    root = float(np.sqrt(speed_mps * odom_dt_s / kf_dist_m))
+    xy_per_m = noise.trans_sigma_frac * root
+    yaw_per_m = noise.rot_sigma_floor_rad_per_m * root
+    return {"odom_sigma_xy_per_m": xy_per_m, "odom_sigma_min_xy_m": 0.5 * xy_per_m * kf_dist_m,
+            "odom_sigma_yaw_per_m": yaw_per_m, "odom_sigma_min_yaw_rad": 0.5 * yaw_per_m * kf_dist_m,
+            "odom_sigma_yaw_per_rad": noise.rot_sigma_rad_per_rad * root}
 
 
 def true_bearing_errors(run: SyntheticRun) -> np.ndarray:

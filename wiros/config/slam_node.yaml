@@ -24,7 +24,9 @@ slam:
   gate_after_factors: 40         # ... i.e. once it has this many bearing factors
   init_min_bearings: 30          # an AP is initialised from buffered bearings (RANSAC + Gauss-Newton) once it has
   init_min_parallax_deg: 30.0    # this many bearings, this much ray parallax,
-  init_max_sigma_m: 0.75         # a position sigma below this
+  init_max_sigma_m: 3.0          # a position sigma below this (its bearings counted as correlated, see below)
+  init_max_region_m: 10.0        # and its robot-side rays placing it within this radius at 2 sigma (0 = no check:
+                                 #   rays from a short drive leave the range open; correlated errors fake precision)
   init_min_inlier_frac: 0.7      # and this inlier fraction
   init_max_obs: 400              # the initialisation uses an even subsample of at most this many buffered bearings
   init_every: 10                 # retry the initialisation every this many new bearings
@@ -42,6 +44,8 @@ slam:
   relinearize_threshold: 0.02    # ISAM2Params: relinearise a yaw (rad) or the heading bias (rad/m) whose delta exceeds this
   relinearize_threshold_xy_m: 0.1  # ... and a translation (m) whose delta exceeds this
   relinearize_skip: 5            # ... checked every this many updates (1/0.01 is ~10x slower at 2,000 keyframes)
+  relinearize_partial_check: true  # ... only in the part of the Bayes tree an update touches (the AP bias states
+                                 #   below sit in every top clique)
   extra_updates_on_init: 3       # extra iSAM2 iterations after an AP enters the graph
   cov_refresh_keyframes: 10      # marginal covariances for gating are refreshed every this many keyframes
   reanchor_jump_m: 4.0           # relocalization fixes (node.relocalization_topic) this far from the SLAM pose ...
@@ -49,6 +53,16 @@ slam:
   reanchor_max_spread_m: 2.0     # ... provided those fixes fit the odometry (rigidly) within this RMS
   reanchor_jump_sigmas: 3.0      # ... only fixes whose jump exceeds this many of their own sigmas count
   reanchor_min_ap_dist_m: 1.5    # ... and none within this of an AP (mapped or known): fixes next to an AP are ill-conditioned
+  reanchor_check_bearings: true  # ... and not when the AP-side bearings held meanwhile fit the map's pose better than
+                                 #   the fixes' (a fix source misled by a reflection for seconds is not a kidnap)
+  # real bearing errors (issue #15; the fit of the real WiROS recording, bench/RESULTS.md "Real bearing-error model")
+  bearing_corr_length_m: 3.3     # errors correlated over this much travel: a link's bearing d m after its previous one
+  bearing_corr_frac: 0.5         #   counts 1/k, k = (1-f) + f(1+r)/(1-r), r = exp(-d/L), f = this fraction of the
+                                 #   variance (0 = independent bearings)
+  link_bias_sigma_deg: 5.9       # per-AP bias of the robot-side bearings, estimated (prior sigma; 0 = none); the
+                                 #   AP-side bias goes into the AP yaw
+  sensor_pose_spacing_m: 2.0     # ... robot-side bearings attach to one "sensor pose" (a variable) per this much travel
+  link_bias_walk_rad_per_sqrt_m: 0.0   # ... random walk of that bias from one pass by the AP to the next (0 = constant)
 node:
   aps_file: ""                   # APS YAML (required): aps: [{id, rx_id, mac, position?, yaw_deg?, array?}]
   robot_id: robot                # rx_id of the robot's receiver: its bearings are robot-side
