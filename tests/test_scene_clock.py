@@ -64,6 +64,25 @@ def test_a_reader_never_sees_a_half_written_update(tmp_path):
     assert r.now_s() >= 0.0
 
 
+def test_a_reader_waits_for_a_writer_descheduled_mid_update(tmp_path):
+    # the 2026-12-17 demo crash: under load the writer was preempted with the sequence odd and a reader gave up
+    # after 1,000 immediate retries (well under a millisecond), killing the simulated odometry
+    import threading
+
+    w = SimClockWriter(tmp_path / CLOCK_FILE, epoch_unix_s=0.0, rate=1.0)
+    r = SimClock(tmp_path / CLOCK_FILE)
+    seq = struct.unpack_from("<Q", w._map, 8)[0]
+    struct.pack_into("<Q", w._map, 8, seq + 1)
+    finish = threading.Timer(0.2, lambda: struct.pack_into("<Q", w._map, 8, seq + 2))
+    finish.start()
+    t0 = time.monotonic()
+    try:
+        assert r.now_s() >= 0.0
+    finally:
+        finish.join()
+    assert 0.15 <= time.monotonic() - t0 < 2.0
+
+
 def test_pacer_pauses_on_a_lagging_consumer_and_resumes_when_it_caught_up():
     p = Pacer(high_s=0.5, low_s=0.15, stale_s=3.0, max_pause_s=15.0)
     p.report("bearing_ap1", 0.1, wall_s=0.0)

@@ -29,6 +29,7 @@ CLOCK_FILE = "clock.bin"
 _MAGIC = 0x57495253434C4B31            # "WIRSCLK1"
 _FMT = "<QQddddd"                      # magic, seq, epoch_unix_s, wall_anchor_unix_s, sim_anchor_s, rate, end_s
 _SIZE = struct.calcsize(_FMT)
+READ_TIMEOUT_S = 2.0                   # a reader waits this long for a writer stuck mid-update
 
 
 class SimClockError(ParameterError):
@@ -60,11 +61,24 @@ class SimClock:
         return cls(path) if path.exists() else None
 
     def _read(self) -> tuple[float, float, float, float, float]:
-        for _ in range(1000):
+        # The writer may be descheduled mid-update (seq odd) for tens of ms on a loaded machine: spin briefly, then
+        # yield the CPU until it finishes, for at most READ_TIMEOUT_S
+        deadline = None
+        tries = 0
+        while True:
             _, seq0, epoch, wall0, sim0, rate, end = struct.unpack_from(_FMT, self._map, 0)
             if seq0 % 2 == 0 and struct.unpack_from("<Q", self._map, 8)[0] == seq0:
                 return epoch, wall0, sim0, rate, end
-        raise SimClockError(f"{self.path}: the writer never finished an update")
+            tries += 1
+            if tries < 100:
+                continue
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + READ_TIMEOUT_S
+            elif now > deadline:
+                raise SimClockError(f"{self.path}: the writer never finished an update "
+                                    f"(sequence {seq0} odd for {READ_TIMEOUT_S:g} s)")
+            time.sleep(0.0005)
 
     @property
     def epoch_unix_s(self) -> float:
