@@ -340,3 +340,17 @@ def test_relinearisation_thresholds_are_validated():
     with pytest.raises(ParameterError):
         SlamConfig(heading_bias_factor="python")
     SlamConfig(relinearize_threshold_xy_m=None)                      # uniform, as before
+
+
+def test_the_pose_covariance_is_in_the_map_frame():
+    # driving +y (yaw 90 deg) with no bearings: the heading uncertainty spreads the pose across the track, i.e.
+    # along the map's x axis. GTSAM's marginal is in the body frame (across the track = body y): published as a
+    # map-frame ROS covariance unrotated, it would point the ellipse along the track
+    be = SlamBackend([ApSpec("ap1", "127.0.1.1", "02:00:00:00:01:01")], "robot", None, SlamConfig())
+    for ti in np.arange(0.0, 30.0, 0.1):
+        be.add_odometry(float(ti), 0.0, float(ti), np.pi / 2)
+    be.flush()
+    _, pose, cov = be.current_pose()
+    assert abs(pose.theta() - np.pi / 2) < 1e-6
+    assert cov[0, 0] > 2.0 * cov[1, 1] > 0.0
+    assert np.allclose(cov, cov.T) and cov[2, 2] > 0.0

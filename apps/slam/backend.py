@@ -187,9 +187,17 @@ def _rigid_fit_2d(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, 
 
 def _world_xy_cov(yaw_rad: float, cov_tangent: np.ndarray) -> np.ndarray:
     """The xy block of a Pose2 tangent-space covariance rotated into the world frame (first order)."""
+    return _world_pose_cov(yaw_rad, np.asarray(cov_tangent)[:2, :2])
+
+
+def _world_pose_cov(yaw_rad: float, cov_tangent: np.ndarray) -> np.ndarray:
+    """A Pose2 tangent-space (body-frame) covariance, 2x2 (x, y) or 3x3 (x, y, yaw), in the world frame: the
+    translation rows and columns rotated by the yaw, the yaw variance unchanged (first order)."""
+    cov = np.asarray(cov_tangent, float)
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    r = np.array([[c, -s], [s, c]])
-    return r @ np.asarray(cov_tangent)[:2, :2] @ r.T
+    j = np.eye(cov.shape[0])
+    j[:2, :2] = [[c, -s], [s, c]]
+    return j @ cov @ j.T
 
 
 class BearingLike(Protocol):
@@ -628,23 +636,25 @@ class SlamBackend:
         return est.compose(self._kf_odom[-1].inverse())
 
     def current_pose(self) -> tuple[float, gtsam.Pose2, np.ndarray]:
-        """(t, corrected pose of the latest odometry sample, 3x3 covariance of the latest keyframe)."""
+        """(t, corrected pose of the latest odometry sample, 3x3 covariance (x, y, yaw) of the latest keyframe in
+        the map frame, as ROS poses with covariance carry it; GTSAM's marginal is in the body frame)."""
         if not self._odom_t:
             raise ParameterError("no odometry yet")
-        return self._odom_t[-1], self.map_to_odom().compose(self._odom_pose[-1]), self._rob_cov.copy()
+        pose = self.map_to_odom().compose(self._odom_pose[-1])
+        return self._odom_t[-1], pose, _world_pose_cov(pose.theta(), self._rob_cov)
 
     def heading_bias_rad_per_m(self) -> float:
         """The estimated odometry heading bias (0 when not estimated)."""
         return self._bias
 
     def ap_estimates(self) -> dict[str, tuple[np.ndarray, float, np.ndarray]]:
-        """Initialised APs: id -> (xy_m, yaw_rad, 3x3 covariance of x, y, yaw)."""
+        """Initialised APs: id -> (xy_m, yaw_rad, 3x3 covariance of x, y, yaw in the map frame)."""
         out = {}
         for s in self.aps:
             if s.initialised and self.isam.valueExists(A(s.index)):
                 p = self.isam.calculateEstimatePose2(A(s.index))
-                cov = self.isam.marginalCovariance(A(s.index))
-                out[s.spec.id] = (np.array([p.x(), p.y()]), float(p.theta()), np.asarray(cov))
+                cov = _world_pose_cov(p.theta(), np.asarray(self.isam.marginalCovariance(A(s.index))))
+                out[s.spec.id] = (np.array([p.x(), p.y()]), float(p.theta()), cov)
         return out
 
     def keyframe_position_covariances(self, ks: list[int]) -> np.ndarray:
