@@ -46,9 +46,9 @@ robot_csi_params: {channel: 36, scan_period_s: 5.0, scan_settle_s: 0, auto_switc
 # errors persist along metres of corridor, longer than the 0.5 s (1 m) thinning, so SLAM scales the sigmas by 2
 # (offline replays of four runs: AP median 0.27-0.34 m and ATE 0.18-0.42 m at 2.0, against 0.39-0.52 m and
 # 0.48-0.79 m unscaled; 1.6 and 2.5 came out alike; kept with the correlation weighting and link-bias states of
-# issue #15 on, 2026-12-17, one full demo each: 33.9x / APs 0.40 m at 2.0, 5.5x / 1.08 m at 1.0); APs enter the map only with robot-side bearings
-# (AP-side-only inits on 30 m of straight corridor came out 9-32 m off with sub-metre claimed sigma); the kidnap
-# jumps ~40 m, the localizer's fixes are ~1.4 m off (median): re-anchor on 8 m
+# issue #15 on, 2026-12-17, one full demo each: 33.9x / APs 0.40 m at 2.0, 5.5x / 1.08 m at 1.0); APs enter the
+# map only with robot-side bearings (AP-side-only inits on 30 m of straight corridor came out 9-32 m off with
+# sub-metre claimed sigma); the kidnap jumps ~40 m, the localizer's fixes are ~1.4 m off (median): re-anchor on 8 m
 slam_params: {slam.bearing_sigma_scale: 2.0, slam.init_min_robot_side: 10, slam.reanchor_jump_m: 8.0,
               slam.reanchor_hold_s: 3.0, slam.reanchor_max_spread_m: 3.0}
 # localizer (wiros/config/localizer.yaml): its motion prior was fitted on the real data (a robot at ~0.3 m/s); this
