@@ -128,6 +128,10 @@ def test_quick_demo_end_to_end(quick_demo):
     if "slam_ate_pre_kidnap_m" in s:
         assert math.isfinite(s["slam_ate_pre_kidnap_m"]) and 0 <= s["slam_ate_pre_kidnap_m"] < 5.0
     assert "SLAM ATE" in r.stdout and "no process left behind" in r.stdout
+    # the same run replayed offline under the real-error model (#15 item 4): every recorded bearing redrawn
+    assert 0 < s["real_model_bearings"] <= s["bearings_recorded"], s
+    assert 1.0 < s["real_model_bearing_median_err_deg"] < 30.0, s
+    assert "replayed offline under the wiros_real bearing-error model" in r.stdout
     checks = {c["criterion"]: c for c in s["acceptance"]}
     assert checks["CSI drops (excluding MAC-filtered)"]["verdict"] == ("pass" if s["csi_drops"] == 0 else "FAIL")
     assert all(c["verdict"] in ("pass", "FAIL", "other scene: met", "other scene: not met")

@@ -28,6 +28,9 @@ bearing_params: {rssi_threshold_dbm: -95.0, window: 5, window_s: 1.0, n_theta: 1
                  profile_period_s: 2.0}
 offline_algorithms: []       # algorithms compared offline on the recorded CSI ([] = every registered one)
 offline_max_frames: 200      # frames per algorithm (spread over the run)
+# the report also replays the run offline with the bearings redrawn from this error model (fitted to the real
+# WiROS recording; wiros.demo.real_errors): what a real room is likely to give. "" = off
+real_error_model: wiros_real
 csi_params: {}               # AP CSI nodes (wiros/config/csi_node.yaml): they listen on the robot's channel (36)
 # the robot's receiver scans every 8 s and follows the strongest AP (its channel): robot-side bearings to the AP it
 # follows and to the devices on that channel (no MAC lock), and the channel-switch events of the report. It keeps

@@ -306,6 +306,11 @@ def analyse(cfg: DemoConfig, plan: GraphPlan, rec_obj: Recorder, epoch: float | 
     if math.isfinite(wall_s) and wall_s > 0:
         summary["sim_rate_x"] = round(duration_s / wall_s, 3)
     summary["processes_exit_codes"] = {c.spec.name: c.exit_code for c in (children or [])}
+    if cfg.real_error_model:
+        from wiros.demo.real_errors import replay_real_errors
+
+        a.real_errors = replay_real_errors(a, rec, out_dir / "run", cfg.real_error_model)
+        summary.update(a.real_errors.summary())
     a.acceptance = acceptance_checks(summary)
     a.fail_reasons = failure_reasons(a)
     return a

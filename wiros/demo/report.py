@@ -17,7 +17,7 @@ from wiros.demo.results import DemoAnalysis, format_value
 from wiros.htmlpage import (TABLE_CSS, Html, bullet_list, esc, figure, heading, img, paragraph, section, table,
                             write_page)
 
-SECTIONS = ("summary", "acceptance", "path", "maps", "bearing-cdf", "profiles", "channel-switches", "packets")
+SECTIONS = ("summary", "acceptance", "real-errors", "path", "maps", "bearing-cdf", "profiles", "channel-switches", "packets")
 CSS = ("body{font-family:sans-serif;max-width:1000px;margin:auto}" + TABLE_CSS + "td,th{text-align:left}"
        ".missing{color:#a00}figure{display:inline-block}")
 
@@ -93,6 +93,13 @@ def print_summary(a: DemoAnalysis) -> None:
             print(f"  {name:<{w}}  {value:>8}  ({threshold})  {verdict}")
         for name, why in a.fail_reasons.items():
             print(f"FAILED {name}: {why}")
+    real = real_error_rows(a)
+    if real:
+        w = max(len(r[0]) for r in real)
+        print(f"the same run replayed offline under the {a.real_errors.model} bearing-error model "
+              f"(what a real room is likely to give; live -> replay, issue #15 target):")
+        for label, live, replay, target in real:
+            print(f"  {label:<{w}}  {live:>8} -> {replay:<8}  ({target})")
 
 
 def _missing(why: str) -> str:
@@ -110,6 +117,52 @@ def _acceptance(a: DemoAnalysis) -> list[str]:
     if a.fail_reasons:
         body.append(bullet_list((f"{n}: {w}" for n, w in a.fail_reasons.items()), cls="missing"))
     return [section("Acceptance criteria on this run", body, "acceptance")]
+
+
+# (label, live summary key, replay field, issue #15 target on its own real-error scenes)
+_REAL_ROWS = (("median AoA error (deg)", None, "bearing_median_err_deg", "-"),
+              ("odometry / SLAM ATE before the kidnap (x)", "slam_gain_pre_kidnap_x", "slam_gain_pre_kidnap_x",
+               ">= 6"),
+              ("APs mapped by SLAM", "aps_mapped", "aps_mapped", "all"),
+              ("AP position error, median (m)", "ap_error_median_m", "ap_error_median_m", "<= 0.5"),
+              ("APs inside their 2-sigma ellipse", None, "ap_coverage_2sigma", "0.80-0.98"),
+              ("localizer error before the kidnap, median (m)", "localizer_error_pre_kidnap_m",
+               "localizer_error_pre_kidnap_m", "<= 0.6 (track)"),
+              ("localizer fixes inside their 2-sigma ellipse", None, "localizer_coverage_2sigma", "0.80-0.98"),
+              ("device position error, median (m)", "device_error_median_m", "device_error_median_m", "<= 0.3"))
+
+
+def real_error_rows(a: DemoAnalysis) -> list[tuple[str, str, str, str]]:
+    """(figure, live run, offline replay under the real-error model, issue #15 target) rows; [] when not run."""
+    r = a.real_errors
+    if r is None:
+        return []
+    live_aoa = next((v for k, v in a.summary.items() if k.startswith("bearing_median_err_deg") and "live" in k), None)
+    rows = []
+    for label, live_key, field_name, target in _REAL_ROWS:
+        live = live_aoa if field_name == "bearing_median_err_deg" else a.summary.get(live_key) if live_key else None
+        rows.append((label, "-" if live is None else format_value(live), format_value(getattr(r, field_name)),
+                     target))
+    return rows
+
+
+def _real_errors(a: DemoAnalysis) -> list[str]:
+    r = a.real_errors
+    if r is None:
+        return [paragraph("Not run (demo config real_error_model is empty).")]
+    body = [paragraph(Html(
+        "The simulator's bearing errors are small, unbiased and nearly independent; real rooms give per-link biased, "
+        "heavy-tailed errors correlated over metres of travel. Here the same run is replayed offline: every bearing "
+        "the live nodes published keeps its time and link, and its AoA is redrawn from the error model "
+        f"<code>{esc(r.model)}</code> (fitted to the real WiROS recording, docs/real_errors.md); SLAM, the "
+        "localizer (track mode) and the IoT mapper then run on those bearings and the recorded odometry, before "
+        f"the kidnap, with their packaged configs ({r.bearings} bearings, {format_value(r.wall_s)} s). The last "
+        "column is what issue #15 asks of the apps on its own real-error scenes.")),
+        table(real_error_rows(a), header=("figure", "live (channel simulator)", f"offline replay, {r.model} model",
+                                          "issue #15 target"))]
+    if r.missing:
+        body.append(bullet_list((f"{k}: {v}" for k, v in r.missing.items()), cls="missing"))
+    return body
 
 
 def _path(a: DemoAnalysis, out_dir: Path) -> list[str]:
@@ -197,6 +250,7 @@ def write_report(a: DemoAnalysis, out_dir: Path) -> Path:
         body.append(_missing(a.recorder_error))
     body += [section("Summary", [table(summary_rows(a), row_headers=True)], "summary"),
              *_acceptance(a),
+             section("Live simulator against real bearing errors", _real_errors(a), "real-errors"),
              section("Robot path over the floor plan", _path(a, out_dir), "path"),
              section("AP and device maps", _maps(a), "maps"),
              section("Bearing error CDF per algorithm", _bearing_cdf(a, out_dir), "bearing-cdf"),
@@ -206,4 +260,5 @@ def write_report(a: DemoAnalysis, out_dir: Path) -> Path:
     return write_page(out_dir / "report.html", f"wiros demo {a.cfg.scenario}", body, CSS)
 
 
-__all__ = ["CSS", "SECTIONS", "acceptance_checks", "analyse", "print_summary", "summary_rows", "write_report"]
+__all__ = ["CSS", "SECTIONS", "acceptance_checks", "analyse", "print_summary", "real_error_rows", "summary_rows",
+           "write_report"]

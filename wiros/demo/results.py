@@ -103,6 +103,7 @@ class DemoAnalysis:
     packets: list[ReceiverPackets] = field(default_factory=list)
     acceptance: list[AcceptanceRow] = field(default_factory=list)
     fail_reasons: dict[str, str] = field(default_factory=dict)      # failed criterion -> why
+    real_errors: Any = None             # wiros.demo.real_errors.RealErrorReplay (None: not run)
 
 
 def format_value(v: Any) -> str:

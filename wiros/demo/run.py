@@ -94,6 +94,9 @@ def _run(cfg, plan, sup, out_dir: Path, duration_s: float, progress: bool, viewe
     left = sup.leftover_pids()
     _dump_recording(rec.rec, out_dir / "run")
     from wiros.demo.report import analyse, print_summary, write_report
+    print("wiros demo: analysing the run" + (f" (and replaying it offline under the {cfg.real_error_model} "
+                                              "bearing-error model)" if cfg.real_error_model else ""),
+          flush=True)
     analysis = analyse(cfg, plan, rec, epoch, duration_s, out_dir, failure=failure, wall_s=wall_s,
                        children=sup.children, recorder_error=rec.error, pacing=read_pacing(plan.registry))
     report = write_report(analysis, out_dir)

@@ -59,6 +59,7 @@ class DemoConfig:
     algorithm: str = "rx_svd"
     offline_algorithms: list[str] = field(default_factory=list)   # [] = every registered algorithm
     offline_max_frames: int = 250
+    real_error_model: str = "wiros_real"   # the run replayed offline under this bearing-error model ("" = off)
     bearing_params: dict = field(default_factory=dict)
     csi_params: dict = field(default_factory=dict)
     robot_csi_params: dict = field(default_factory=dict)
