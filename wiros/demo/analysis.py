@@ -309,8 +309,12 @@ def analyse(cfg: DemoConfig, plan: GraphPlan, rec_obj: Recorder, epoch: float | 
     if cfg.real_error_model:
         from wiros.demo.real_errors import replay_real_errors
 
-        a.real_errors = replay_real_errors(a, rec, out_dir / "run", cfg.real_error_model)
-        summary.update(a.real_errors.summary())
+        try:
+            a.real_errors = replay_real_errors(a, rec, out_dir / "run", cfg.real_error_model)
+            summary.update(a.real_errors.summary())
+        except Exception as exc:  # noqa: BLE001 - the offline replay failing must not lose the report
+            a.missing["real-errors"] = f"the offline replay failed: {type(exc).__name__}: {exc}"
+            summary["real_model_failure"] = a.missing["real-errors"]
     a.acceptance = acceptance_checks(summary)
     a.fail_reasons = failure_reasons(a)
     return a

@@ -121,8 +121,8 @@ def _acceptance(a: DemoAnalysis) -> list[str]:
 
 # (label, live summary key, replay field, issue #15 target on its own real-error scenes)
 _REAL_ROWS = (("median AoA error (deg)", None, "bearing_median_err_deg", "-"),
-              ("odometry / SLAM ATE before the kidnap (x)", "slam_gain_pre_kidnap_x", "slam_gain_pre_kidnap_x",
-               ">= 6"),
+              ("odometry / SLAM optimised path ATE before the kidnap (x)", "slam_path_gain_pre_kidnap_x",
+               "slam_gain_pre_kidnap_x", ">= 6"),
               ("APs mapped by SLAM", "aps_mapped", "aps_mapped", "all"),
               ("AP position error, median (m)", "ap_error_median_m", "ap_error_median_m", "<= 0.5"),
               ("APs inside their 2-sigma ellipse", None, "ap_coverage_2sigma", "0.80-0.98"),
@@ -149,7 +149,7 @@ def real_error_rows(a: DemoAnalysis) -> list[tuple[str, str, str, str]]:
 def _real_errors(a: DemoAnalysis) -> list[str]:
     r = a.real_errors
     if r is None:
-        return [paragraph("Not run (demo config real_error_model is empty).")]
+        return [_missing(a.missing.get("real-errors", "not run (demo config real_error_model is empty)"))]
     body = [paragraph(Html(
         "The simulator's bearing errors are small, unbiased and nearly independent; real rooms give per-link biased, "
         "heavy-tailed errors correlated over metres of travel. Here the same run is replayed offline: every bearing "
