@@ -35,7 +35,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from wiros.csi.nexmon import decode_batch, decode_datagram  # noqa: E402
+from wiros.csi.nexmon import decode_datagram  # noqa: E402
+from wiros.csi.nexmon_batch import decode_batch  # noqa: E402
 from wiros.csi.pcap import read_udp, write_pcap  # noqa: E402
 
 

@@ -22,8 +22,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from wiros.sim.bearing_errors import (BearingErrorModel, error_statistics, fit_wiros_recording,  # noqa: E402
-                                      load_wiros_recording, replay)
+from wiros.sim.bearing_errors import BearingErrorModel  # noqa: E402
+from wiros.sim.error_model_fit import fit_wiros_recording, replay  # noqa: E402
+from wiros.sim.wiros_recording import error_statistics, load_wiros_recording  # noqa: E402
 
 ROWS = [
     ("pooled median abs err (deg)", "median_deg", None),

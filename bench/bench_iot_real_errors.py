@@ -138,14 +138,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="only the bearings of the first S seconds (16: the first 8 m straight leg only)")
     args = ap.parse_args(argv)
 
-    import yaml
-
     from iot_mapping import mapper as after_mod
     from iot_mapping.synthetic import make_run
+    from wiros.io import read_yaml
     from wiros.resources import packaged_config
 
-    cfg_after = after_mod.MapperConfig.from_dict(
-        (yaml.safe_load(packaged_config("iot_mapper.yaml").read_text()) or {}).get("mapper"))
+    cfg_after = after_mod.MapperConfig.from_dict((read_yaml(packaged_config("iot_mapper.yaml")) or {}).get("mapper"))
     before_mod = _load_before(args.before_rev)
     seeds = _parse_seeds(args.seeds)
     methods = ("baseline", "before", "after")

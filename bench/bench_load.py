@@ -209,7 +209,7 @@ def run(args: argparse.Namespace) -> dict:
     result: dict = {"mode": args.mode, "routers": args.routers, "rate_hz": args.rate, "duration_s": args.duration}
     obs = None
     try:
-        from wiros.csi.router import configure_command
+        from wiros.csi.router_commands import configure_command
         from wiros.sim.control import ControlClient
         source = "bench.load.replay:make_source" if args.mode == "replay" else "simulator"
         routers = []

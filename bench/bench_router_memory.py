@@ -271,7 +271,7 @@ class Sink:
 
 def run_variant(variant: str, a: argparse.Namespace) -> dict:
     """One bounded run of one variant in its own child process; returns the measurements."""
-    from wiros.csi.router import configure_command
+    from wiros.csi.router_commands import configure_command
     from wiros.sim.control import ControlClient
 
     tmp = Path(tempfile.mkdtemp(prefix=f"wiros-rmem-{variant}-"))

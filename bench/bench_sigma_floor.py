@@ -20,7 +20,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from scipy.optimize import brentq  # noqa: E402
 
 from wiros.arrays import preset  # noqa: E402
@@ -28,6 +27,7 @@ from wiros.bearing.pipeline import MULTIPATH_FLOOR_DEG, BearingPipeline  # noqa:
 from wiros.bearing.types import Bearing  # noqa: E402
 from wiros.sim.frames import frame_from_sim  # noqa: E402
 from wiros.convention import wrap_angle  # noqa: E402
+from wiros.io import read_yaml  # noqa: E402
 from wiros.sim import Scene, Simulator  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +37,7 @@ ALGS = ("rx_svd", "full_svd")
 
 
 def _scene(name: str, bw: int) -> Simulator:
-    d = yaml.safe_load((ROOT / "wiros" / "sim" / "scenes" / f"{name}.yaml").read_text())
+    d = read_yaml(ROOT / "wiros" / "sim" / "scenes" / f"{name}.yaml")
     d.setdefault("defaults", {})["bw_mhz"] = bw
     for r in [*(d.get("aps") or []), *(d.get("robots") or []), *(d.get("devices") or [])]:
         r["bw_mhz"] = bw

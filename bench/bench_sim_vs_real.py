@@ -411,8 +411,9 @@ def main() -> int:
         print(f"no muTrack campaign data at {root}", file=sys.stderr)
         return 2
     from wiros.arrays import ArrayGeometry
+    from wiros.io import read_yaml
 
-    base = yaml.safe_load((REPO / "wiros" / "sim" / "scenes" / "mutrack_room.yaml").read_text())
+    base = read_yaml(REPO / "wiros" / "sim" / "scenes" / "mutrack_room.yaml")
     array = ArrayGeometry.from_dict(ARRAY)
     layouts = 1 if args.quick else args.layouts
     t_start = time.time()

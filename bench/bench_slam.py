@@ -115,18 +115,19 @@ def _config(args: argparse.Namespace) -> SlamConfig:
 
 def sim_dir_eval(args: argparse.Namespace, argv: list[str] | None) -> int:
     from wiros.sim.motion import Trajectory, read_pose_csv
+    from wiros.io import read_yaml
     from wiros_slam import read_aps_yaml, read_odom_csv
     from wiros_slam.synthetic import bearings_from_sim_truth
 
     d = Path(args.sim_dir)
-    scene = __import__("yaml").safe_load((d / "captures.yaml").read_text())
+    scene = read_yaml(d / "captures.yaml")
     robot = next(c for c in scene["captures"] if c["radio"] == "robot")
     robot_rx = robot["rx_id"]
     aps = read_aps_yaml(d / "aps.yaml")
     truth_xy = {a.id: a.xy_m for a in aps}
     for a in aps:                                   # the back end never sees the true AP positions
         a.xy_m, a.yaw_rad = None, None
-    radios = __import__("yaml").safe_load((d / "truth.yaml").read_text())["radios"]
+    radios = read_yaml(d / "truth.yaml")["radios"]
     robot_mac = next(r["mac"] for r in radios if r["id"] == robot["radio"])
     bearings = bearings_from_sim_truth(str(d), robot_rx, robot_mac, seed=args.seed, use_aod=not args.no_aod)
     odom = read_odom_csv(d / "odom.csv")

@@ -11,8 +11,9 @@ from conftest import data_file
 from wiros.bearing.io import read_bearings_csv
 from wiros.cli import main
 from wiros.errors import InputFileError, ParameterError
-from wiros.sim.bearing_errors import (BearingErrorModel, acf_length_m, autocorrelation, error_statistics,
-                                      load_wiros_recording, ou_unit, replay)
+from wiros.sim.bearing_errors import BearingErrorModel, ou_unit
+from wiros.sim.error_model_fit import replay
+from wiros.sim.wiros_recording import acf_length_m, autocorrelation, error_statistics, load_wiros_recording
 
 
 def _gaussian(**kw) -> BearingErrorModel:

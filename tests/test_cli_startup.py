@@ -55,7 +55,8 @@ except SystemExit:
     pass
 print(repr(sorted(m for m in sys.modules if m.split('.')[0] in ('wiros',) + {heavy!r})))
 """
-DECODE_NEEDS = {"numpy", "wiros.csi.nexmon", "wiros.csi.channels", "wiros.csi.errors", "wiros.csi.pcap", "wiros.npz"}
+DECODE_NEEDS = {"numpy", "wiros.csi.nexmon", "wiros.csi.nexmon_batch", "wiros.csi.channels", "wiros.csi.errors",
+                "wiros.csi.pcap", "wiros.npz"}
 
 
 def _modules(argv: list[str]) -> set[str]:

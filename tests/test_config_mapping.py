@@ -113,3 +113,78 @@ def test_parse_yaml_locates_the_error(tmp_path):
         read_yaml(bad)
     with pytest.raises(InputFileError, match="missing.yaml: file not found"):
         read_yaml(tmp_path / "missing.yaml")
+
+
+def test_odometry_noise_rejects_an_unknown_key():
+    """A typo in a motion config is an error, not a silently ignored setting (it used to be dropped)."""
+    from wiros.sim.motion import OdometryNoise
+    assert OdometryNoise.from_dict({"trans_sigma_frac": "0.05"}).trans_sigma_frac == 0.05
+    with pytest.raises(ParameterError, match=r"unknown odometry noise parameters \['trans_sigma'\]; known: \["
+                                             r"'heading_bias_rad_per_m', "):
+        OdometryNoise.from_dict({"trans_sigma": 0.05})
+
+
+def test_scene_with_an_odometry_typo_fails_at_load(tmp_path):
+    from wiros.sim.errors import SceneError
+    from wiros.sim.scene import Scene
+    scene = tmp_path / "s.yaml"
+    scene.write_text("robots: [{id: r, trajectory: {type: static}, odometry: {heading_bias: 0.01}}]\n")
+    with pytest.raises(SceneError, match=r"s.yaml: robots\[0\].odometry: unknown odometry noise parameters "
+                                         r"\['heading_bias'\]"):
+        Scene.load(scene)
+    scene.write_text("robots: [{id: r, trajectory: {type: static}, odometry: {heading_bias_rad_per_m: 0.01}}]\n")
+    assert Scene.load(scene).robots[0].odometry == {"heading_bias_rad_per_m": 0.01}
+
+
+def test_scene_keys_keep_their_messages(tmp_path):
+    from wiros.sim.errors import SceneError
+    from wiros.sim.scene import Scene
+    with pytest.raises(SceneError, match=r"unknown top-level keys \['zeta', 'zz'\]; known: \['aps', 'capture', "):
+        Scene.from_dict({"zz": 1, "zeta": 2}, "x.yaml")
+    with pytest.raises(SceneError, match=r"aps\[0\]: unknown keys \['colour', 'power'\]"):
+        Scene.from_dict({"aps": [{"id": "a", "position": [0, 0], "power": 1, "colour": 2}]}, "x.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("aps: [\n")
+    with pytest.raises(SceneError, match=r"bad.yaml: not valid YAML: "):
+        Scene.load(bad)
+
+
+def test_sim_configs_keep_their_messages():
+    from wiros.sim.bearing_errors import BearingErrorModel
+    from wiros.sim.impairments import ImpairmentConfig
+    with pytest.raises(ParameterError, match=r"^unknown impairment settings \['nois', 'sto_max'\]; known: "
+                                             r"\['agc', 'agc_jitter_db', "):
+        ImpairmentConfig.from_dict({"sto_max": 1, "all": False, "nois": 0})
+    assert ImpairmentConfig.from_dict({"all": False, "noise": True}).noise is True
+    with pytest.raises(ParameterError, match=r"^bearing error model: unknown parameters \['bias', 'dof'\]; known: "
+                                             r"\['bias_mean_deg', "):
+        BearingErrorModel.from_dict({"dof": 2, "bias": 1})
+    assert BearingErrorModel.from_dict({"slow_dof": "inf"}).slow_dof == float("inf")
+
+
+def test_array_and_mapper_configs_keep_their_messages():
+    from iot_mapping.mapper import MapperConfig
+    from wiros.arrays import ArrayGeometry
+    with pytest.raises(InputFileError, match=r"^a.yaml: unknown array key\(s\) \['spacing'\]; known: name, preset, "
+                                             r"positions_m, chains$"):
+        ArrayGeometry.from_dict({"preset": "rtac86u_ula", "spacing": 1}, "a.yaml")
+    with pytest.raises(ParameterError, match=r"^unknown iot mapper parameters \['robustness'\]; known: \["):
+        MapperConfig.from_dict({"robustness": "huber"})
+    assert MapperConfig.from_dict(None) == MapperConfig()
+
+
+def test_router_config_keeps_its_messages(tmp_path):
+    import argparse
+
+    from wiros.sim.router import config_from_args
+    cfg = tmp_path / "r.yaml"
+    cfg.write_text("router_id: r1\nspeed: 2\nextra: {}\nalpha: 1\n")
+    with pytest.raises(ParameterError, match=r"^unknown router option\(s\): alpha, extra, speed$"):
+        config_from_args(argparse.Namespace(config=str(cfg)))
+    cfg.write_text("router_id: r1\nseed: 4\n")
+    assert config_from_args(argparse.Namespace(config=str(cfg), seed=None)).seed == 4
+    cfg.write_text("router_id: [\n")
+    with pytest.raises(InputFileError, match=r"r.yaml: cannot read router config: not valid YAML"):
+        config_from_args(argparse.Namespace(config=str(cfg)))
+    with pytest.raises(InputFileError, match=r"none.yaml: cannot read router config: file not found"):
+        config_from_args(argparse.Namespace(config=str(tmp_path / "none.yaml")))

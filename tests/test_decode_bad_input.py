@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from wiros.csi.errors import (BadChanspec, BadCoreStream, BadMagic, DecodeError, LengthMismatch, OversizedDatagram,
                               TruncatedDatagram, UnknownChip)
-from wiros.csi.nexmon import decode_batch, decode_datagram, encode_datagram_4366c0
+from wiros.csi.nexmon import decode_datagram, encode_datagram_4366c0
+from wiros.csi.nexmon_batch import decode_batch
 
 
 def _valid(bw: int = 20, chanspec: int = 0x1006) -> bytes:

@@ -9,7 +9,8 @@ from conftest import data_file
 
 from wiros.csi.capture import iter_pcap_frames
 from wiros.csi.channels import correct_subband_rotation
-from wiros.csi.nexmon import decode_batch, decode_datagram
+from wiros.csi.nexmon import decode_datagram
+from wiros.csi.nexmon_batch import decode_batch
 from wiros.csi.pcap import read_udp
 
 

@@ -12,7 +12,8 @@ from conftest import data_file
 
 from wiros.cli import main
 from wiros.csi.errors import CaptureError
-from wiros.csi.nexmon import decode_batch, decode_datagram, unpack_words, validate_batch
+from wiros.csi.nexmon import decode_datagram, unpack_words
+from wiros.csi.nexmon_batch import decode_batch, validate_batch
 from wiros.csi.pcap import read_udp, write_pcap
 
 CAPTURES = ["example_4366c0", "example_43455c0", "example_4358", "example_4339", "rtac86u_3core_20mhz_ch6_3tx"]

@@ -26,7 +26,8 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 
 from wiros.cli import main as wiros_main
 from wiros.csi.bag import RecorderInternalsError, read_frames, write_frames
-from wiros.csi.bag_repair import RepairReport, reindex
+from wiros.csi.bag_repair import reindex
+from wiros.csi.bag_report import RepairReport
 from wiros.csi.errors import CaptureError, ParameterError
 from wiros.csi.frames import Frame
 

@@ -1,7 +1,7 @@
 """One million fuzzed and mutated datagrams through the receive path: zero crashes, every datagram either decoded or
 counted under a drop reason (``sum(drops) + decoded == sent``), at three levels:
 
-1. 10^6 through the batched decoder (:func:`wiros.csi.nexmon.decode_batch`, what the capture readers use) with every
+1. 10^6 through the batched decoder (:func:`wiros.csi.nexmon_batch.decode_batch`, what the capture readers use) with every
    decoded datagram pushed through a :class:`~wiros.csi.frames.FrameAssembler`;
 2. 10^5 of them through :meth:`UdpSource._handle` (the live receive loop's per-datagram processing: source filter,
    decode, MAC filter, assembly), whose per-reason counters must equal the batched decoder's on the same input
@@ -25,7 +25,8 @@ import pytest
 
 from conftest import data_dir
 from wiros.csi.frames import FrameAssembler
-from wiros.csi.nexmon import MAX_PAYLOAD_BYTES, decode_batch
+from wiros.csi.nexmon import MAX_PAYLOAD_BYTES
+from wiros.csi.nexmon_batch import decode_batch
 from wiros.csi.pcap import read_udp
 from wiros.csi.source import UdpSource
 

@@ -33,7 +33,7 @@ from wiros.arrays import rtac86u_ula  # noqa: E402
 from wiros.bearing.calibration import Calibration, save_calibration  # noqa: E402
 from wiros.bearing.preprocess import subcarrier_plan  # noqa: E402
 from wiros.csi.channels import channel_frequency_hz  # noqa: E402
-from wiros.csi.router import configure_command  # noqa: E402
+from wiros.csi.router_commands import configure_command  # noqa: E402
 from wiros.sim.impairments import ChainOffsets  # noqa: E402
 from wiros.sim.control import ControlClient  # noqa: E402
 

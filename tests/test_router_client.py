@@ -18,9 +18,11 @@ from typing import Callable
 import paramiko
 import pytest
 
-from wiros.csi.router import (HostKeyMismatch, RetryPolicy, RouterAuthError, RouterClient, RouterCommandError,
-                              RouterConnectionLost, RouterUnreachable, UnknownHostKey, beacon_command, chanspec_arg,
-                              configure_command, csi_params, scan_command, with_retries)
+from wiros.csi.errors import (HostKeyMismatch, RouterAuthError, RouterCommandError, RouterConnectionLost,
+                              RouterUnreachable, UnknownHostKey)
+from wiros.csi.router import RouterClient
+from wiros.csi.router_commands import beacon_command, chanspec_arg, configure_command, csi_params, scan_command
+from wiros.csi.router_worker import RetryPolicy, with_retries
 from wiros.errors import ParameterError
 
 Handler = Callable[[str], tuple[int, str, str]]
@@ -327,7 +329,7 @@ def test_backoff_grows_and_is_capped():
 
 
 def test_router_worker_reports_busy_around_every_operation_even_a_failing_one():
-    from wiros.csi.router import RetryPolicy, RouterWorker
+    from wiros.csi.router_worker import RetryPolicy, RouterWorker
     events: list = []
     class Client:                 # the worker only hands it to the operations and closes it on stop
         def close(self) -> None:

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from wiros.csi.router import HostKeyMismatch, RouterAuthError, RouterClient, RouterCommandError, UnknownHostKey
+from wiros.csi.errors import HostKeyMismatch, RouterAuthError, RouterCommandError, UnknownHostKey
+from wiros.csi.router import RouterClient
 from wiros.errors import ParameterError
 
 pytestmark = [pytest.mark.ssh, pytest.mark.timeout(120)]

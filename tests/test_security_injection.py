@@ -24,7 +24,9 @@ import pytest
 import yaml
 
 from test_router_sshd import PAYLOADS, client, shell_sshd  # noqa: F401  (shell_sshd is a fixture)
-from wiros.csi.router import REBOOT_COMMAND, STOP_BEACON_COMMAND, RouterClient, RouterError
+from wiros.csi.errors import RouterError
+from wiros.csi.router import RouterClient
+from wiros.csi.router_commands import REBOOT_COMMAND, STOP_BEACON_COMMAND
 from wiros.errors import ParameterError
 
 pytestmark = [pytest.mark.ssh, pytest.mark.timeout(120)]

@@ -7,7 +7,8 @@ import socket
 
 import pytest
 
-from wiros.csi.router import RouterClient, RouterError
+from wiros.csi.errors import RouterError
+from wiros.csi.router import RouterClient
 
 SECRET = "s3cr3t-Pw-41x"
 

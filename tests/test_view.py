@@ -28,7 +28,8 @@ from ros_helpers import ros_processes  # noqa: F401  (fixture)
 from wiros.view import messages as M
 from wiros.view.errors import ViewError
 from wiros.view.server import ViewServer, bind_socket, ws_accept
-from wiros.view.state import RAY_TTL_S, Track, ViewState
+from wiros.view.payloads import Track
+from wiros.view.state import RAY_TTL_S, ViewState
 
 WIROS = [sys.executable, "-m", "wiros"]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

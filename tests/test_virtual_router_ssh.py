@@ -69,7 +69,7 @@ def test_channel_change_over_real_sshd_changes_only_that_router(sshd_routers, ud
         for addr in got:
             assert {d.mac for d in got[addr]} == {AP36_MAC} and {d.chan for d in got[addr]} == {42}
         # r1 moves to 157/80 with the exact command the CSI node sends
-        from wiros.csi.router import configure_command
+        from wiros.csi.router_commands import configure_command
         rc, out, err = ssh_exec(clients[0], configure_command(157, 80))
         assert rc == 0, err
         rc, out, _ = ssh_exec(clients[0], "/usr/sbin/wl -i eth6 chanspec")
@@ -102,7 +102,7 @@ def test_beacon_over_ssh_is_heard_by_the_other_router(sshd_routers, udp_receiver
     try:
         for c in (c1, c2):
             assert ssh_exec(c, "/jffs/csi/setup.sh 157 80 4")[0] == 0
-        from wiros.csi.router import beacon_command
+        from wiros.csi.router_commands import beacon_command
         assert ssh_exec(c2, beacon_command(80, 4, 50_000, "11:11:11:77:63:02"))[0] == 0
         time.sleep(0.3)
         drain(udp_receiver)

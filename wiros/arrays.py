@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from wiros.errors import InputFileError, ParameterError
+from wiros.mapping import check_keys
 
 RTAC86U_SPACING_M = 0.026
 RTAC86U_PORT_ORDER = (0, 2, 1, 3)
@@ -129,10 +130,8 @@ class ArrayGeometry:
     def from_dict(cls, data: dict, source: str = "<dict>") -> "ArrayGeometry":
         if not isinstance(data, dict):
             raise InputFileError(source, "array description must be a mapping")
-        unknown = set(data) - {"name", "preset", "positions_m", "chains"}
-        if unknown:
-            raise InputFileError(source, f"unknown array key(s) {sorted(unknown)}; known: name, preset, "
-                                         f"positions_m, chains")
+        check_keys(data, {"name", "preset", "positions_m", "chains"}, lambda unknown, _: InputFileError(
+            source, f"unknown array key(s) {sorted(unknown)}; known: name, preset, positions_m, chains"))
         chains = data.get("chains")
         if chains is not None and (not isinstance(chains, (list, tuple))
                                    or not all(isinstance(c, int) and not isinstance(c, bool) for c in chains)):

@@ -39,6 +39,7 @@ from wiros.convention import wrap_angle_array
 
 from wiros.bearing.types import Bearing
 from wiros.errors import ParameterError
+from wiros.mapping import dataclass_from_mapping
 from wiros.poses import interpolate_poses as interp_track
 from wiros.poses import read_pose_csv
 
@@ -81,11 +82,9 @@ class MapperConfig:
 
     @classmethod
     def from_dict(cls, data: dict | None) -> "MapperConfig":
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data or {}) - known)
-        if unknown:
-            raise ParameterError(f"unknown iot mapper parameters {unknown}; known: {sorted(known)}")
-        return cls(**(data or {}))
+        """From the ``mapper`` mapping (None: the defaults); an unknown key raises :class:`ParameterError`."""
+        return dataclass_from_mapping(cls, data, lambda unknown, known: ParameterError(
+            f"unknown iot mapper parameters {sorted(unknown)}; known: {known}"))
 
 
 @dataclass

@@ -25,7 +25,8 @@ import numpy as np
 
 from wiros.bearing.types import Bearing
 from wiros.convention import fold_to_front, local_bearing, wrap_angle, wrap_angle_array
-from wiros.sim.bearing_errors import BearingErrorModel, path_distance_m
+from wiros.sim.bearing_errors import BearingErrorModel
+from wiros.sim.model_bearings import path_distance_m
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, waypoint_trajectory
 
 from .backend import ApSpec
@@ -72,7 +73,7 @@ def bearing_error_rad(rng: np.random.Generator, n: int, core_sigma_rad: float = 
 
 def _link_rng(seed: int, rx_id: str, tx_mac: str) -> np.random.Generator:
     """The generator of one link's model errors: the recipe of ``wiros sim --bearing-errors``
-    (:func:`wiros.sim.bearing_errors.write_model_bearings`)."""
+    (:func:`wiros.sim.model_bearings.write_model_bearings`)."""
     return np.random.default_rng([int(seed), 15, zlib.crc32(rx_id.encode()), zlib.crc32(tx_mac.encode())])
 
 

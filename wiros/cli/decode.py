@@ -48,7 +48,7 @@ def _run_per_datagram(args: argparse.Namespace) -> int:
     import numpy as np
 
     from wiros.csi.errors import CaptureError
-    from wiros.csi.nexmon import validate_batch
+    from wiros.csi.nexmon_batch import validate_batch
     from wiros.csi.pcap import read_udp
     from wiros.npz import StreamedArray, save_npz
 

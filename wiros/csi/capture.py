@@ -14,7 +14,7 @@ from typing import Iterator
 
 from wiros.csi.errors import CaptureError
 from wiros.csi.frames import Frame, assemble
-from wiros.csi.nexmon import decode_batch
+from wiros.csi.nexmon_batch import decode_batch
 from wiros.csi.pcap import read_udp
 
 PCAP_SUFFIXES = (".pcap", ".pcapng", ".cap")

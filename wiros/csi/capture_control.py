@@ -25,7 +25,9 @@ from wiros.csi.frames import Frame
 from wiros.csi.macfilter import MacFilter
 from wiros.csi.node_config import RUNTIME_PARAMETERS, CsiNodeConfig
 from wiros.csi.receiver import CsiReceiver, ReceiverStats
-from wiros.csi.router import RetryPolicy, RouterClient, RouterWorker, csi_params
+from wiros.csi.router import RouterClient
+from wiros.csi.router_commands import csi_params
+from wiros.csi.router_worker import RetryPolicy, RouterWorker
 from wiros.csi.scanner import AccessPoint
 from wiros.csi.switching import ChannelSwitchPolicy, DowntimeMeter, SwitchConfig, SwitchRecord
 from wiros.errors import ParameterError

@@ -8,186 +8,34 @@ Security rules this module enforces:
   command line (paramiko sends it inside the encrypted SSH session);
 - every value put into a command is validated first and then ``shlex.quote``-d, so no parameter can inject a command.
 
-Errors are :class:`~wiros.csi.errors.RouterError` subclasses. :func:`with_retries` retries the transient ones
-(unreachable, dropped connection, timeout) with bounded exponential backoff and jitter; the client reconnects lazily.
+Errors are :class:`~wiros.csi.errors.RouterError` subclasses; the commands come from :mod:`wiros.csi.router_commands`.
+:func:`wiros.csi.router_worker.with_retries` retries the transient errors (unreachable, dropped connection, timeout);
+the client reconnects lazily.
 """
 
 from __future__ import annotations
 
-import base64
-import queue
 import logging
-import random
 import re
-import shlex
-import struct
 import threading
 import time
-from concurrent.futures import Future
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, TypeVar
 
 import paramiko
 
-from wiros.csi.channels import encode_chanspec, validate_channel
-from wiros.csi.errors import RouterError
-from wiros.csi.macfilter import MacFilter, parse_mac
+from wiros.csi.errors import (HostKeyError, HostKeyMismatch, RouterAuthError, RouterCommandError, RouterConnectionLost,
+                              RouterError, RouterTimeout, RouterUnreachable, UnknownHostKey)
+from wiros.csi.macfilter import MacFilter
+from wiros.csi.router_commands import (REBOOT_COMMAND, STOP_BEACON_COMMAND, CsiConfig, beacon_command, check_int,
+                                       configure_command, iface_for_channel, scan_command)
 from wiros.csi.scanner import ScanResult, parse_scanresults
 from wiros.errors import ParameterError
 
 log = logging.getLogger(__name__)
 
-CSI_DIR = "/jffs/csi"
-WL = "/usr/sbin/wl"
-IFCONFIG = "/sbin/ifconfig"
-CSI_DELAY_US = 0x50
 MAX_OUTPUT_BYTES = 1 << 20
-T = TypeVar("T")
 _HOST = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?$")
 _USER = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,31}$")
-
-
-# --- errors --------------------------------------------------------------------------------------------------------
-
-class RouterUnreachable(RouterError):
-    """No TCP/SSH connection could be made (refused, no route, connect timeout)."""
-
-
-class RouterAuthError(RouterError):
-    """The router rejected the credentials."""
-
-
-class HostKeyError(RouterError):
-    """The router's host key could not be verified."""
-
-
-class UnknownHostKey(HostKeyError):
-    """The host is not in known_hosts and trusting new keys is off."""
-
-
-class HostKeyMismatch(HostKeyError):
-    """The host key differs from the one in known_hosts: possible man-in-the-middle; never accepted."""
-
-
-class RouterConnectionLost(RouterError):
-    """The SSH connection dropped while a command was running (or before it could start)."""
-
-
-class RouterTimeout(RouterError):
-    """A command did not finish within its timeout."""
-
-
-class RouterCommandError(RouterError):
-    """A router command exited non-zero; ``exit_status`` and ``stderr`` say why."""
-
-    def __init__(self, operation: str, exit_status: int, stderr: str) -> None:
-        self.operation, self.exit_status, self.stderr = operation, exit_status, stderr
-        detail = stderr.strip()[-500:] or "(no stderr)"
-        super().__init__(f"router {operation} failed with exit status {exit_status}: {detail}")
-
-
-TRANSIENT_ERRORS: tuple[type[RouterError], ...] = (RouterUnreachable, RouterConnectionLost, RouterTimeout)
-
-
-# --- command construction (pure, unit-testable) --------------------------------------------------------------------
-
-def _check_int(name: str, value: object, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ParameterError(f"{name} must be an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise ParameterError(f"{name} {value} out of range {lo}..{hi}")
-    return value
-
-
-def iface_for_channel(channel: int) -> str:
-    """``eth6`` (5 GHz radio) for channels >= 32, else ``eth5`` (2.4 GHz)."""
-    return "eth6" if channel >= 32 else "eth5"
-
-
-def chanspec_arg(channel: int, bw_mhz: int) -> str:
-    """The ``wl chanspec`` argument: ``CH`` at 20 MHz, ``CH/BW`` at 5 GHz, ``CHl``/``CHu`` for 2.4 GHz 40 MHz."""
-    validate_channel(channel, bw_mhz)
-    if bw_mhz == 20:
-        return str(channel)
-    if channel <= 14:
-        sideband = (encode_chanspec(channel, bw_mhz) >> 8) & 0x7
-        return f"{channel}{'l' if sideband == 0 else 'u'}"
-    return f"{channel}/{bw_mhz}"
-
-
-def csi_params(channel: int, bw_mhz: int, core_mask: int = 0xF, nss_mask: int = 0xF,
-               mac_filter: MacFilter | str = "") -> bytes:
-    """The 34-byte nexmon CSI parameter struct (what ``makecsiparams`` builds) for ``nexutil -s500``."""
-    validate_channel(channel, bw_mhz)
-    _check_int("core_mask", core_mask, 1, 0xF)
-    _check_int("nss_mask", nss_mask, 1, 0xF)
-    filt = mac_filter if isinstance(mac_filter, MacFilter) else MacFilter.parse(mac_filter)
-    entry = filt.hardware_entry()
-    macs = (entry or b"").ljust(4 * 6, b"\0")
-    return struct.pack("<HBBBBH24sH", encode_chanspec(channel, bw_mhz), 1, (nss_mask << 4) | core_mask, 0, 0,
-                       1 if entry else 0, macs, CSI_DELAY_US)
-
-
-def configure_command(channel: int, bw_mhz: int, core_mask: int = 0xF, nss_mask: int = 0xF,
-                      mac_filter: MacFilter | str = "") -> str:
-    """The receiver-mode configuration command (one exec, steps joined with ``&&``)."""
-    b64 = base64.b64encode(csi_params(channel, bw_mhz, core_mask, nss_mask, mac_filter)).decode("ascii")
-    q = shlex.quote
-    iface = q(iface_for_channel(channel))
-    steps = [
-        f"sh {CSI_DIR}/reload.sh",
-        f"{WL} -i {iface} up",
-        f"{WL} -i {iface} radio on",
-        f"{WL} -i {iface} country UG",
-        f"{WL} -i {iface} monitor 1",
-        f"{IFCONFIG} {iface} up",
-        f"{WL} -i {iface} chanspec {q(chanspec_arg(channel, bw_mhz))}",
-        f"{CSI_DIR}/nexutil -I {iface} -s500 -b -l38 -v {q(b64)}",
-    ]
-    return " && ".join(steps)
-
-
-def beacon_command(bw_mhz: int, nss: int, period_us: int, mac: str, iface: str = "eth6") -> str:
-    """Start the beacon injector in the background (returns at once; its output goes to /dev/null)."""
-    if bw_mhz not in (20, 40, 80):
-        raise ParameterError(f"beacon bandwidth must be 20, 40 or 80 MHz, got {bw_mhz!r}")
-    if iface not in ("eth5", "eth6"):
-        raise ParameterError(f"interface must be eth5 or eth6, got {iface!r}")
-    _check_int("beacon nss", nss, 1, 4 if iface == "eth6" else 3)
-    _check_int("beacon period_us", period_us, 1000, 60_000_000)
-    octets = [f"{b:02x}" for b in parse_mac(mac)]
-    args = " ".join(shlex.quote(a) for a in [str(bw_mhz), str(nss), str(period_us), iface, *octets])
-    return f"{CSI_DIR}/send.sh {args} </dev/null >/dev/null 2>&1 &"
-
-
-STOP_BEACON_COMMAND = "killall send.sh"
-REBOOT_COMMAND = "reboot"
-
-
-def scan_command(iface: str = "eth6", settle_s: int = 3) -> str:
-    if iface not in ("eth5", "eth6"):
-        raise ParameterError(f"interface must be eth5 or eth6, got {iface!r}")
-    _check_int("scan settle_s", settle_s, 0, 60)
-    i = shlex.quote(iface)
-    return f"{WL} -i {i} scan && sleep {settle_s} && {WL} -i {i} scanresults"
-
-
-# --- client --------------------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class CsiConfig:
-    """A receiver configuration as applied to the router."""
-
-    channel: int
-    bw_mhz: int
-    core_mask: int = 0xF
-    nss_mask: int = 0xF
-    mac_filter: str = ""
-
-    def validate(self) -> "CsiConfig":
-        csi_params(self.channel, self.bw_mhz, self.core_mask, self.nss_mask, self.mac_filter)
-        return self
 
 
 class _TrustNewKey(paramiko.MissingHostKeyPolicy):
@@ -216,7 +64,7 @@ class RouterClient:
             raise ParameterError(f"invalid router host {host!r}: expected an IPv4 address or a host name")
         if not isinstance(user, str) or not _USER.match(user):
             raise ParameterError(f"invalid SSH user {user!r}: letters, digits, '.', '_' and '-' only")
-        _check_int("ssh port", port, 1, 65535)
+        check_int("ssh port", port, 1, 65535)
         if key_file is None and password is None:
             raise ParameterError("router SSH needs a key_file or a password")
         if key_file is not None and not Path(key_file).is_file():
@@ -407,128 +255,4 @@ def _scrub(exc: BaseException, secret: str | None) -> str:
     return text.replace(secret, "***") if secret else text
 
 
-# --- retries -------------------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class RetryPolicy:
-    """Bounded exponential backoff: delay_k = min(max_delay, base * 2^k) * (1 + jitter * U[-1, 1])."""
-
-    attempts: int = 5
-    base_delay_s: float = 0.5
-    max_delay_s: float = 10.0
-    jitter: float = 0.3
-
-    def delay_s(self, attempt: int, rng: Callable[[], float] = random.random) -> float:
-        d = min(self.max_delay_s, self.base_delay_s * (2 ** attempt))
-        return max(0.0, d * (1.0 + self.jitter * (2.0 * rng() - 1.0)))
-
-
-def with_retries(fn: Callable[[], T], policy: RetryPolicy = RetryPolicy(), *, client: RouterClient | None = None,
-                 sleep: Callable[[float], object] = time.sleep,
-                 on_retry: Callable[[int, RouterError, float], None] | None = None,
-                 should_stop: Callable[[], bool] = lambda: False,
-                 rng: Callable[[], float] = random.random) -> T:
-    """Call ``fn``; on a transient :class:`RouterError` close ``client`` (so the next try reconnects), back off and
-    retry, at most ``policy.attempts`` calls in all. Non-transient errors (auth, host key, command) raise at once."""
-    if policy.attempts < 1:
-        raise ParameterError("retry attempts must be >= 1")
-    for attempt in range(policy.attempts):
-        try:
-            return fn()
-        except TRANSIENT_ERRORS as exc:
-            if client is not None:
-                client.close()
-            if attempt == policy.attempts - 1 or should_stop():
-                raise
-            delay = policy.delay_s(attempt, rng)
-            if on_retry is not None:
-                on_retry(attempt + 1, exc, delay)
-            sleep(delay)
-            if should_stop():
-                raise
-    raise AssertionError("unreachable")  # pragma: no cover
-
-
-# --- background worker --------------------------------------------------------------------------------------------
-
-class RouterWorker:
-    """Runs router operations one at a time on a background thread, each with :func:`with_retries`.
-
-    ``submit(name, fn)`` returns a :class:`concurrent.futures.Future`; ``fn`` receives the :class:`RouterClient`.
-    ``on_state(state, message)`` reports ``"ok"``, ``"reconnecting"`` or ``"error"``; ``on_busy(True/False)`` is
-    called when an operation starts and ends. The queue is bounded: when it is full, ``submit`` fails the future
-    with :class:`RouterError` instead of blocking the caller.
-    """
-
-    def __init__(self, client: RouterClient, policy: RetryPolicy = RetryPolicy(),
-                 on_state: Callable[[str, str], None] | None = None, max_queue: int = 16,
-                 on_busy: Callable[[bool], None] | None = None) -> None:
-
-        self.client, self.policy = client, policy
-        self.on_state = on_state or (lambda state, message: None)
-        self.on_busy = on_busy or (lambda busy: None)
-        self._queue: "queue.Queue[tuple[str, Callable, Future] | None]" = queue.Queue(maxsize=max_queue)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="router-worker", daemon=True)
-        self._thread.start()
-
-    def submit(self, name: str, fn: Callable[[RouterClient], T]):
-        fut: Future = Future()
-        if self._stop.is_set():
-            fut.set_exception(RouterError("router worker is stopped"))
-            return fut
-        try:
-            self._queue.put_nowait((name, fn, fut))
-        except queue.Full:
-            fut.set_exception(RouterError(f"router is busy ({self._queue.maxsize} operations queued); {name} refused"))
-        return fut
-
-    def _loop(self) -> None:
-        while not self._stop.is_set():
-            item = self._queue.get()
-            if item is None:
-                break
-            name, fn, fut = item
-            if not fut.set_running_or_notify_cancel():
-                continue
-
-            def retry_note(n: int, exc: RouterError, delay: float, name: str = name) -> None:
-                self.on_state("reconnecting", f"{name}: {exc}; retry {n} in {delay:.1f} s")
-            self.on_busy(True)
-            try:
-                result = with_retries(lambda: fn(self.client), self.policy, client=self.client,
-                                      sleep=self._stop.wait, on_retry=retry_note, should_stop=self._stop.is_set)
-            except BaseException as exc:  # noqa: BLE001 - reported through the future, the worker keeps running
-                self.on_state("error", f"{name}: {exc}")
-                fut.set_exception(exc)
-            else:
-                self.on_state("ok", f"{name} done")
-                fut.set_result(result)
-            finally:
-                self.on_busy(False)
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop after the running operation (its retries are cut short); pending ones fail."""
-
-        self._stop.set()
-        while True:
-            try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            if item is not None:
-                item[2].set_exception(RouterError("router worker stopped"))
-        try:
-            self._queue.put_nowait(None)
-        except queue.Full:
-            pass
-        self._thread.join(timeout_s)
-        self.client.close()
-
-
-__all__ = [
-    "RouterWorker", "CsiConfig", "HostKeyError", "HostKeyMismatch", "RetryPolicy", "RouterAuthError", "RouterClient",
-    "RouterCommandError", "RouterConnectionLost", "RouterTimeout", "RouterUnreachable", "TRANSIENT_ERRORS",
-    "UnknownHostKey", "beacon_command", "chanspec_arg", "configure_command", "csi_params", "iface_for_channel",
-    "scan_command", "with_retries",
-]
+__all__ = ["RouterClient"]

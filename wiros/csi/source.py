@@ -7,7 +7,7 @@ completed or timed out, so the last frame of a burst is emitted after ``frame_ti
 Only datagrams whose source address is one of the configured router addresses are decoded; others are dropped and
 counted as ``foreign_source``. Decode errors are counted by their ``reason``; nothing raised by bad input leaves
 :meth:`read`. When one wake-up drains a backlog of at least ``BATCH_MIN`` datagrams they are decoded together by
-:func:`~wiros.csi.nexmon.decode_batch` (same validation and drop reasons, ~2-5x less CPU per datagram), so a
+:func:`~wiros.csi.nexmon_batch.decode_batch` (same validation and drop reasons, ~2-5x less CPU per datagram), so a
 loaded node spends less per datagram exactly when it matters. A frame's stamp is the kernel receive time
 (``SO_TIMESTAMPNS``) of its first datagram.
 """
@@ -27,7 +27,8 @@ import numpy as np
 
 from wiros.csi.errors import DecodeError
 from wiros.csi.frames import Frame, FrameAssembler
-from wiros.csi.nexmon import NEXMON_UDP_PORT, Datagram, decode_batch, decode_datagram
+from wiros.csi.nexmon import NEXMON_UDP_PORT, Datagram, decode_datagram
+from wiros.csi.nexmon_batch import decode_batch
 from wiros.errors import ParameterError
 
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024

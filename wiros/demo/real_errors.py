@@ -89,7 +89,7 @@ def model_bearings(sim: Any, records: list[tuple], epoch: float, robot: str, mod
     transmitter) is left out."""
     from wiros.bearing.types import Bearing
     from wiros.convention import wrap_angle_array
-    from wiros.sim.bearing_errors import path_distance_m
+    from wiros.sim.model_bearings import path_distance_m
 
     traj = sim.trajectory(robot)
     sigma = math.radians(model.sigma_deg("robust"))

@@ -10,7 +10,10 @@ The core API (no ROS needed)::
 
 Modules: :mod:`~wiros.sim.channel` (paths -> CSI), :mod:`~wiros.sim.multipath` (image-source tracing),
 :mod:`~wiros.sim.scene`, :mod:`~wiros.sim.impairments`, :mod:`~wiros.sim.motion`, :mod:`~wiros.sim.encoding`,
-:mod:`~wiros.sim.engine`, :mod:`~wiros.sim.crb`, :mod:`~wiros.sim.scenarios` (``wiros sim`` output).
+:mod:`~wiros.sim.engine` (with its value types in :mod:`~wiros.sim.engine_types`), :mod:`~wiros.sim.crb`,
+:mod:`~wiros.sim.scenarios` (``wiros sim`` output); the real-error bearing model :mod:`~wiros.sim.bearing_errors`
+(its recording :mod:`~wiros.sim.wiros_recording`, fit :mod:`~wiros.sim.error_model_fit` and CSV writer
+:mod:`~wiros.sim.model_bearings`).
 
 The virtual router (a simulated nexmon RT-AC86U on loopback): :mod:`~wiros.sim.router` (the process and its
 emitter), :mod:`~wiros.sim.router_state`, :mod:`~wiros.sim.router_source`, :mod:`~wiros.sim.beacons`,
@@ -22,7 +25,8 @@ import importlib
 # exported lazily (PEP 562): importing a leaf such as wiros.sim.router_args must not load the simulator
 _EXPORTS = {
     "PathArrays": "channel", "PropagationPath": "channel", "channel_matrix": "channel", "csi_from_paths": "channel",
-    "GroundTruth": "engine", "ScanResult": "engine", "SimFrame": "engine", "Simulator": "engine", "Tuning": "engine",
+    "GroundTruth": "engine_types", "ScanResult": "engine_types", "SimFrame": "engine_types", "Simulator": "engine",
+    "Tuning": "engine_types",
     "SceneError": "errors", "SimError": "errors", "UnknownNode": "errors",
     "ChainOffsets": "impairments", "ImpairmentConfig": "impairments", "Impairments": "impairments",
     "Radio": "scene", "Scene": "scene", "Wall": "scene", "available_scenes": "scene",

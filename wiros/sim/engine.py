@@ -10,139 +10,42 @@ antenna n (no spatial mapping); a transmitter sends ``min(n_antennas, nss)`` str
 gives identical output, and successive windows tile without gaps or repeats, so the virtual router can stream.
 
 Poses: a radio's *array* pose is its scene pose (static radios) or its robot's trajectory pose plus
-``mount_yaw_deg``. Geometry (traced paths) and the clean channel are cached for static pairs.
+``mount_yaw_deg``. Geometry (traced paths) and the clean channel are cached for static pairs. A kidnap
+(:meth:`Simulator.teleport`) rewrites the trajectory with :func:`wiros.sim.motion.kidnapped`.
 
 Speed: :meth:`Simulator.frames` and :meth:`Simulator.datagrams` generate all frames of one (transmitter, receiver)
 link in a window together, in vectorised passes of up to ``BATCH_FRAMES``: poses and ray tracing for all frame
 times at once, one batched channel synthesis, impairments over the batch and one packer call for all datagrams.
 Every frame still has its own seeded generator, so a frame does not depend on the window it is generated in.
+
+The values it returns (:class:`~wiros.sim.engine_types.SimFrame`, ``GroundTruth``, ``ScanResult``, ``Tuning``) are
+defined in :mod:`wiros.sim.engine_types`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Iterator
 
 import numpy as np
 
 from wiros.convention import local_bearing
-from wiros.csi.channels import centre_channel, encode_chanspec, subcarrier_frequencies_hz, validate_channel
+from wiros.csi.channels import validate_channel
 from wiros.errors import ParameterError
 from wiros.sim.channel import PathArrays, PathBatch, channel_chains
 from wiros.sim.encoding import DATAGRAM_SPACING_S, encode_frames, mask_bits
+from wiros.sim.engine_types import (GroundTruth, ScanResult, SimFrame, Tuning, cached_centre_channel,
+                                    cached_subcarrier_frequencies_hz, nfft_half)
 from wiros.sim.impairments import ChainOffsets, ImpairmentConfig, Impairments, noise_power_mw
-from wiros.sim.motion import OdometryNoise, Trajectory, odometry, trajectory_from_spec
+from wiros.sim.motion import OdometryNoise, Trajectory, kidnapped, odometry, trajectory_from_spec
 from wiros.sim.multipath import TracedBatch, TracePlan, to_path_batch
 from wiros.sim.scene import Radio, Scene
 
 DEFAULT_DURATION_S = 600.0
-
-
-@lru_cache(maxsize=None)
-def _centre(channel: int, bw_mhz: int) -> int:
-    return centre_channel(channel, bw_mhz)
-
-
-@lru_cache(maxsize=None)
-def _chanspec(channel: int, bw_mhz: int) -> int:
-    return encode_chanspec(channel, bw_mhz)
-
-
-@lru_cache(maxsize=None)
-def _freqs(centre: int, bw_mhz: int) -> np.ndarray:
-    f = subcarrier_frequencies_hz(centre, bw_mhz)
-    f.setflags(write=False)
-    return f
-
-
 MAX_FRAMES_PER_CALL = 200_000
 BATCH_FRAMES = 16            # frames of one link generated per vectorised pass (bounds the temporaries)
 CHANNEL_CACHE_SIZE = 256     # clean channels of static links kept
 LOOKAHEAD_S = 0.25           # datagrams(): short streaming windows are generated this far ahead
-
-
-@dataclass
-class Tuning:
-    """A receiver's configuration: control channel, bandwidth, core/NSS masks and MAC filter (empty: all)."""
-
-    channel: int
-    bw_mhz: int
-    core_mask: int = 0xF
-    nss_mask: int = 0xF
-    mac_filter: tuple[str, ...] = ()
-
-    @property
-    def centre_channel(self) -> int:
-        return _centre(self.channel, self.bw_mhz)
-
-    @property
-    def chanspec(self) -> int:
-        return _chanspec(self.channel, self.bw_mhz)
-
-
-@dataclass
-class SimFrame:
-    """One frame heard by a receiver: ``csi`` (nfft, n_rx, n_streams) fftshifted, impairments applied."""
-
-    t: float
-    rx_id: str
-    tx_id: str
-    tx_mac: str
-    csi: np.ndarray
-    rssi_dbm: int
-    seq: int
-    chan: int               # centre channel
-    bw_mhz: int
-    chanspec: int
-    phy_status: bytes | None = None
-
-
-@dataclass(frozen=True)
-class GroundTruth:
-    """True geometry of one (receiver, transmitter) link at time t. Angles per :mod:`wiros.convention`."""
-
-    t: float
-    rx_pose: np.ndarray          # array pose x, y, yaw_rad
-    tx_pose: np.ndarray
-    aoa_rad: float               # LoS AoA in the rx array frame
-    aod_rad: float               # LoS AoD in the tx array frame
-    distance_m: float
-    paths: PathArrays = field(repr=False)
-    los_blocked_db: float = 0.0  # crossing loss of the direct path
-
-
-@dataclass(frozen=True)
-class ScanResult:
-    """One BSS in a receiver's scan (for the virtual router's ``wl scanresults``)."""
-
-    ssid: str
-    bssid: str
-    rssi_dbm: int
-    noise_dbm: int
-    channel: int
-    bw_mhz: int
-
-    @property
-    def snr_db(self) -> int:
-        return self.rssi_dbm - self.noise_dbm
-
-
-def _rigid_continue(poses: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """``poses`` (N, 3) moved rigidly so the first one lands on ``start`` (x, y, yaw): same relative motion."""
-    dyaw = float(start[2] - poses[0, 2])
-    c, s = math.cos(dyaw), math.sin(dyaw)
-    rel = poses[:, :2] - poses[0, :2]
-    out = np.empty_like(poses)
-    out[:, 0] = start[0] + c * rel[:, 0] - s * rel[:, 1]
-    out[:, 1] = start[1] + s * rel[:, 0] + c * rel[:, 1]
-    out[:, 2] = poses[:, 2] + dyaw
-    return out
-
-
-def nfft_half(bw_mhz: int) -> int:
-    return int(round(bw_mhz * 3.2)) // 2
 
 
 class Simulator:
@@ -218,25 +121,9 @@ class Simulator:
         r = self.radio(robot)
         if r.id not in self._trajectories:
             raise ParameterError(f"radio {r.id!r} is not a robot")
-        old = self.trajectory(r.id)
-        t = old.t
-        before = t < t_s
-        t_after = t[~before]
-        p_jump = np.array([np.interp(t_s - 1e-6, t, old.poses[:, i]) for i in range(3)])
-        if to_time_s is not None:
-            tq = t_after - t_s + float(to_time_s)
-            after = np.stack([np.interp(tq, t, old.poses[:, i]) for i in range(3)], -1)   # held past the end
-        else:
-            after = _rigid_continue(old.poses[~before], np.asarray(pose, float))
-        new = Trajectory(np.concatenate([t[before], [t_s - 1e-6], t_after]),
-                         np.concatenate([old.poses[before], p_jump[None], after]))
-        # odometry: the new truth with the post-jump part moved rigidly back onto the pre-jump pose (no jump)
-        k = int(before.sum()) + 1
-        glued = new.poses.copy()
-        if k < len(glued):
-            glued[k:] = _rigid_continue(glued[k:], glued[k - 1])
+        new, odometry_path = kidnapped(self.trajectory(r.id), t_s, pose=pose, to_time_s=to_time_s)
         rng = np.random.default_rng([self.seed, 11, self.scene.robots.index(r)])
-        odo = odometry(Trajectory(new.t, glued), OdometryNoise.from_dict(r.odometry), rng)
+        odo = odometry(odometry_path, OdometryNoise.from_dict(r.odometry), rng)
         self.set_trajectory(r.id, new, odo)
 
     def pose(self, key: str, t: float) -> np.ndarray:
@@ -309,7 +196,7 @@ class Simulator:
     # geometry --------------------------------------------------------------------------------------------------
     def _carrier_hz(self, tr: Radio) -> float:
         _, ch, bw, _ = self._tx[tr.id]
-        return float(_freqs(_centre(ch, bw), bw)[nfft_half(bw)])
+        return float(cached_subcarrier_frequencies_hz(cached_centre_channel(ch, bw), bw)[nfft_half(bw)])
 
     def _poses(self, r: Radio, t: np.ndarray) -> np.ndarray:
         """Array poses (F, 3) of a radio at times ``t`` (F,) (the vectorised :meth:`pose`)."""
@@ -403,7 +290,7 @@ class Simulator:
             return False
         tun = self.tuning(rr.id)
         _, ch, bw, _ = self._tx[tr.id]
-        if bw != tun.bw_mhz or _centre(ch, bw) != tun.centre_channel:
+        if bw != tun.bw_mhz or cached_centre_channel(ch, bw) != tun.centre_channel:
             return False
         if tun.mac_filter:
             return any(tr.mac[:5] == m[:5] for m in tun.mac_filter)
@@ -419,7 +306,7 @@ class Simulator:
             if got is not None:
                 return got
         h = channel_chains(self._path_batch(tr, rr, t), rr.array.positions_m, tr.array.positions_m[:n_streams],
-                           _freqs(tun.centre_channel, tun.bw_mhz))
+                           cached_subcarrier_frequencies_hz(tun.centre_channel, tun.bw_mhz))
         if key is not None:
             if len(self._channel_cache) >= CHANNEL_CACHE_SIZE:
                 self._channel_cache.clear()
@@ -562,4 +449,4 @@ class Simulator:
         return sorted(out, key=lambda s: -s.rssi_dbm)
 
 
-__all__ = ["GroundTruth", "ScanResult", "SimFrame", "Simulator", "Tuning"]
+__all__ = ["Simulator"]

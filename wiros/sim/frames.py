@@ -1,12 +1,12 @@
 """Simulated frames as the rest of wiros sees recorded ones: :func:`frame_from_sim` turns a
-:class:`~wiros.sim.engine.SimFrame` into a :class:`~wiros.csi.frames.Frame` (4 x 4 chain slots, validity mask)."""
+:class:`~wiros.sim.engine_types.SimFrame` into a :class:`~wiros.csi.frames.Frame` (4 x 4 chain slots, validity mask)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from wiros.csi.frames import N_CHAINS, Frame
-from wiros.sim.engine import SimFrame
+from wiros.sim.engine_types import SimFrame
 
 
 def frame_from_sim(f: SimFrame) -> Frame:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Iterable
 
@@ -40,6 +40,7 @@ from wiros.csi.channels import (SUBCARRIER_SPACING_HZ, phy_status_k, subband_rot
                                 subcarrier_layout)
 from wiros.csi.nexmon import unpack_words
 from wiros.errors import ParameterError
+from wiros.mapping import check_keys, field_names
 
 BOLTZMANN_J_K = 1.380649e-23
 
@@ -66,10 +67,9 @@ class ImpairmentConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ImpairmentConfig":
-        names = {f.name for f in fields(cls)}
-        unknown = set(d) - names - {"all"}
-        if unknown:
-            raise ParameterError(f"unknown impairment settings {sorted(unknown)}; known: {sorted(names)}")
+        names = field_names(cls)
+        check_keys(d, names | {"all"}, lambda unknown, _: ParameterError(
+            f"unknown impairment settings {sorted(unknown)}; known: {sorted(names)}"))
         base = cls.none() if d.get("all") is False else cls()
         return replace(base, **{k: v for k, v in d.items() if k != "all"})
 

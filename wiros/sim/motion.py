@@ -1,5 +1,5 @@
-"""Robot motion: trajectories (waypoints at a speed with smooth heading, random calibration patterns), wheel
-odometry with drift, CSV export and nav_msgs/Odometry field dicts (no rclpy).
+"""Robot motion: trajectories (waypoints at a speed with smooth heading, random calibration patterns, a kidnap's
+jump), wheel odometry with drift, CSV export and nav_msgs/Odometry field dicts (no rclpy).
 
 Poses are ``(x, y, yaw_rad)`` of the robot base in the world (map) frame; CSV files have the header ``t,x,y,yaw``.
 """
@@ -16,6 +16,7 @@ from wiros.convention import wrap_angle
 from wiros.csi.wifi_msg import stamp_from_time
 from wiros import poses as poses_io
 from wiros.errors import ParameterError
+from wiros.mapping import check_keys, field_names
 from wiros.poses import write_pose_csv
 
 MAX_STEPS = 2_000_000
@@ -152,7 +153,50 @@ class OdometryNoise:
 
     @classmethod
     def from_dict(cls, d: dict) -> "OdometryNoise":
-        return cls(**{k: float(v) for k, v in d.items() if k in cls.__dataclass_fields__})
+        """From a scene's ``odometry`` mapping (values as numbers); an unknown key raises :class:`ParameterError`."""
+        check_keys(d, field_names(cls), lambda unknown, known: ParameterError(
+            f"unknown odometry noise parameters {sorted(map(str, unknown))}; known: {known}"))
+        return cls(**{k: float(v) for k, v in d.items()})
+
+
+def rigid_continue(poses: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """``poses`` (N, 3) moved rigidly so the first one lands on ``start`` (x, y, yaw): same relative motion."""
+    dyaw = float(start[2] - poses[0, 2])
+    c, s = math.cos(dyaw), math.sin(dyaw)
+    rel = poses[:, :2] - poses[0, :2]
+    out = np.empty_like(poses)
+    out[:, 0] = start[0] + c * rel[:, 0] - s * rel[:, 1]
+    out[:, 1] = start[1] + s * rel[:, 0] + c * rel[:, 1]
+    out[:, 2] = poses[:, 2] + dyaw
+    return out
+
+
+def kidnapped(old: Trajectory, t_s: float, *, pose: tuple[float, float, float] | None = None,
+              to_time_s: float | None = None) -> tuple[Trajectory, Trajectory]:
+    """``old`` with a kidnap at ``t_s``, and the path its wheel odometry follows (the same without the jump).
+
+    Exactly one target: ``to_time_s`` resumes along ``old`` from where it is at that time (held past its end), or
+    ``pose`` (x, y, yaw_rad) where the robot lands and keeps driving the same relative motion. The odometry's path is
+    the new truth with the post-jump part moved rigidly back onto the pre-jump pose.
+    """
+    if (pose is None) == (to_time_s is None):
+        raise ParameterError("teleport needs exactly one of pose and to_time_s")
+    t = old.t
+    before = t < t_s
+    t_after = t[~before]
+    p_jump = np.array([np.interp(t_s - 1e-6, t, old.poses[:, i]) for i in range(3)])
+    if to_time_s is not None:
+        tq = t_after - t_s + float(to_time_s)
+        after = np.stack([np.interp(tq, t, old.poses[:, i]) for i in range(3)], -1)   # held past the end
+    else:
+        after = rigid_continue(old.poses[~before], np.asarray(pose, float))
+    new = Trajectory(np.concatenate([t[before], [t_s - 1e-6], t_after]),
+                     np.concatenate([old.poses[before], p_jump[None], after]))
+    k = int(before.sum()) + 1
+    glued = new.poses.copy()
+    if k < len(glued):
+        glued[k:] = rigid_continue(glued[k:], glued[k - 1])
+    return new, Trajectory(new.t, glued)
 
 
 def odometry(traj: Trajectory, noise: OdometryNoise, rng: np.random.Generator) -> Trajectory:
@@ -205,5 +249,6 @@ def odometry_message(t: float, pose: np.ndarray, twist: tuple[float, float] = (0
     }
 
 
-__all__ = ["OdometryNoise", "Trajectory", "odometry", "odometry_message", "random_pattern", "random_waypoints",
-           "read_pose_csv", "static_trajectory", "trajectory_from_spec", "waypoint_trajectory", "write_pose_csv"]
+__all__ = ["OdometryNoise", "Trajectory", "kidnapped", "odometry", "odometry_message", "random_pattern",
+           "random_waypoints", "read_pose_csv", "rigid_continue", "static_trajectory", "trajectory_from_spec",
+           "waypoint_trajectory", "write_pose_csv"]

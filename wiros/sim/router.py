@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Sequence
 
-from wiros.errors import ParameterError, WirosError
+from wiros.errors import InputFileError, ParameterError, WirosError
+from wiros.io import read_yaml
+from wiros.mapping import dataclass_from_mapping
 from wiros.sim.beacons import Beacon, BeaconRegistry, default_registry_dir
 from wiros.sim.control import ControlServer
 from wiros.sim.netutil import parse_hostport, require_loopback
@@ -252,14 +254,11 @@ class RouterProcess:
 
 
 def _load_yaml_config(path: str) -> dict:
-    import yaml
     try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        from wiros.errors import InputFileError
-        raise InputFileError(path, f"cannot read router config: {exc}") from None
+        data = read_yaml(path)
+    except InputFileError as exc:
+        raise InputFileError(path, f"cannot read router config: {exc.problem}") from None
     if not isinstance(data, dict):
-        from wiros.errors import InputFileError
         raise InputFileError(path, "router config must be a mapping")
     return data
 
@@ -273,11 +272,8 @@ def config_from_args(args: argparse.Namespace) -> RouterProcessConfig:
             data[key] = value
     if not data.get("router_id"):
         raise ParameterError("a router id is needed (--id or router_id in the config)")
-    known = set(RouterProcessConfig.__dataclass_fields__) - {"extra"}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ParameterError(f"unknown router option(s): {', '.join(unknown)}")
-    return RouterProcessConfig(**data)
+    return dataclass_from_mapping(RouterProcessConfig, data, lambda unknown, _: ParameterError(
+        f"unknown router option(s): {', '.join(sorted(unknown))}"), exclude=("extra",))
 
 
 def serve(cfg: RouterProcessConfig, ready: Callable[[dict], None] | None = None) -> int:

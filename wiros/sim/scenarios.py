@@ -11,7 +11,7 @@ Output directory layout:
   ``offsets: [{rx_id, radio, channel, bw_mhz, phase_rad, delay_s, drift_rad_s}]`` of every recorded tuning;
 - ``truth_<rx_id>.csv``: per frame ``t,tx_mac,seq,aoa_rad,aod_rad,distance_m`` (LoS geometry);
 - ``bearings_model_<rx_id>.csv`` (only with ``bearing_errors``): the truth AoAs with a real-data bearing error model's
-  errors, in the bearings CSV format (:func:`wiros.sim.bearing_errors.write_model_bearings`).
+  errors, in the bearings CSV format (:func:`wiros.sim.model_bearings.write_model_bearings`).
 
 rx_id mapping (loopback virtual routers): AP i -> 127.0.1.i, robot j -> 127.0.0.(j+2), unless the scene says otherwise.
 """
@@ -47,7 +47,8 @@ def generate(scene: Scene | str, out_dir: str | Path, *, duration_s: float = 20.
     out.mkdir(parents=True, exist_ok=True)
     error_model = None
     if bearing_errors is not None:
-        from wiros.sim.bearing_errors import BearingErrorModel, write_model_bearings
+        from wiros.sim.bearing_errors import BearingErrorModel
+        from wiros.sim.model_bearings import write_model_bearings
         error_model = BearingErrorModel.resolve(bearing_errors)
     sim = Simulator(scene, seed=seed, duration_s=duration_s)
     cap = scene.capture or {}

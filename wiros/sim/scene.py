@@ -45,8 +45,11 @@ import numpy as np
 
 from wiros.arrays import ArrayGeometry, load_array
 from wiros.csi.channels import SUPPORTED_BW_MHZ, centre_channel, validate_channel
-from wiros.errors import WirosError
+from wiros.errors import ParameterError, WirosError
+from wiros.io import YamlError, parse_yaml
+from wiros.mapping import check_keys
 from wiros.sim.errors import SceneError, UnknownNode
+from wiros.sim.motion import OdometryNoise
 from wiros.sim.multipath import Segments
 
 
@@ -162,8 +165,6 @@ class Scene:
     @classmethod
     def load(cls, name_or_path: str | Path) -> "Scene":
         """Load a shipped scene by name (``available_scenes()``) or a YAML file by path."""
-        import yaml
-
         path = Path(name_or_path)
         if not path.suffix and not path.exists():
             shipped = _scenes_dir() / f"{name_or_path}.yaml"
@@ -178,9 +179,9 @@ class Scene:
             except (OSError, UnicodeDecodeError) as exc:
                 raise SceneError(path, f"cannot read: {exc}") from None
         try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise SceneError(source, f"not valid YAML: {exc}") from None
+            data = parse_yaml(text, source)
+        except YamlError as exc:
+            raise SceneError(source, exc.problem) from None
         return cls.from_dict(data, source)
 
     @classmethod
@@ -189,9 +190,8 @@ class Scene:
             raise SceneError(source, "a scene must be a YAML mapping")
         known = {"name", "description", "walls", "obstacles", "defaults", "aps", "robots", "devices", "impairments",
                  "capture"}
-        unknown = set(data) - known
-        if unknown:
-            raise SceneError(source, f"unknown top-level keys {sorted(unknown)}; known: {sorted(known)}")
+        check_keys(data, known, lambda unknown, allowed: SceneError(
+            source, f"unknown top-level keys {sorted(unknown)}; known: {allowed}"))
         try:
             walls = _parse_segments(data.get("walls") or [], "walls", -0.5, 0.0)
             obstacles = _parse_segments(data.get("obstacles") or [], "obstacles", 0.0, 10.0)
@@ -271,9 +271,7 @@ _RADIO_KEYS = {"id", "mac", "array", "position", "yaw_deg", "channel", "bw_mhz",
 def _parse_radio(entry: Any, kind: str, index: int, defaults: dict, what: str) -> Radio:
     e = {**{k: v for k, v in defaults.items() if k in ("channel", "bw_mhz", "tx_power_dbm", "noise_figure_db")},
          **_mapping(entry, what)}
-    unknown = set(e) - _RADIO_KEYS
-    if unknown:
-        raise ValueError(f"{what}: unknown keys {sorted(unknown)}")
+    check_keys(e, _RADIO_KEYS, lambda unknown, _: ValueError(f"{what}: unknown keys {sorted(unknown)}"))
     if "id" not in e:
         raise ValueError(f"{what}: missing 'id'")
     rid = str(e["id"])
@@ -307,10 +305,15 @@ def _parse_radio(entry: Any, kind: str, index: int, defaults: dict, what: str) -
     rx_id = e.get("rx_id", default_rx)
     if rx_id is not None and not str(rx_id).startswith("127."):
         raise ValueError(f"{what}: rx_id must be a loopback address (127.x.y.z), got {rx_id!r}")
+    odometry_noise = dict(_mapping(e.get("odometry") or {}, f"{what}.odometry"))
+    try:
+        OdometryNoise.from_dict(odometry_noise)       # a typo is an error at load, not when odometry is first asked for
+    except ParameterError as exc:
+        raise ValueError(f"{what}.odometry: {exc}") from None
     return Radio(rid, kind, mac, array, pose, channel, bw, float(e.get("tx_power_dbm", 20.0 if kind != "device" else 15.0)),
                  float(e.get("noise_figure_db", 7.0)), rate, None if rx_id is None else str(rx_id),
                  str(e.get("ssid", rid if kind == "ap" else "")), float(e.get("mount_yaw_deg", 0.0)), trajectory,
-                 dict(_mapping(e.get("odometry") or {}, f"{what}.odometry")))
+                 odometry_noise)
 
 
 def _default_mac(kind: str, index: int) -> str:

@@ -20,7 +20,8 @@ from typing import BinaryIO, Callable, Iterator
 from wiros.csi.capture import CaptureStats, is_pcap
 from wiros.csi.errors import CaptureError
 from wiros.csi.frames import Frame, assemble
-from wiros.csi.nexmon import Datagram, decode_batch
+from wiros.csi.nexmon import Datagram
+from wiros.csi.nexmon_batch import decode_batch
 from wiros.csi.pcap import read_udp
 
 CHUNK_BYTES = 2 << 20            # ~2000 datagrams at 80 MHz

@@ -1,6 +1,7 @@
 """``wiros view``: a live map of the running stack in a web browser, served locally (no internet).
 
 - :mod:`wiros.view.state` -- the view's state model: messages in, what the page draws out (ROS-free).
+- :mod:`wiros.view.payloads` -- the layers' JSON payloads (tracks, markers by role, fixes, images) and encoding.
 - :mod:`wiros.view.messages` -- message objects (rclpy or rosbags, by their field names) to plain records.
 - :mod:`wiros.view.truth` -- the floor plan and the ground truth of a simulated scene.
 - :mod:`wiros.view.server` -- the HTTP + WebSocket server (stdlib asyncio) and its page (``page.html``).

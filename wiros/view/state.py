@@ -17,11 +17,12 @@ client is sent only the layers that changed since it last heard (:meth:`ViewStat
 
 Bad input is a counted drop with its reason (``meta.drops``), never an exception out of :meth:`ingest`. Memory is
 bounded: tracks thin themselves (``max_track_points``), fixes, rays and transmitters are capped.
+
+The layers' payloads are built by :mod:`wiros.view.payloads`.
 """
 
 from __future__ import annotations
 
-import base64
 import json
 import math
 import threading
@@ -31,12 +32,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from wiros.view import messages as M
+from wiros.view.payloads import (Track, aps_from_markers, broken_polyline, encode_json, fixes_payload, image_payload,
+                                 marker_role, markers_payload, pose_role, rounded)
 
 RAY_TTL_S = 1.0                # a bearing older than this (behind its receiver's newest) is no longer drawn
 MAX_TX_PER_RECEIVER = 64
 MAX_FIXES = 500
 MAX_STRING_CHARS = 300
-JUMP_M = 2.0                   # tracks and paths are not joined across a jump this long (kidnap, re-anchor)
 FILTERED_DROPS = ("mac_filter",)   # drops by design (a receiver's MAC filter), counted apart from real drops
 # message types the view shows (the demo recorder's, less the CSI frames and AP scans: counters come from status)
 SHOWN_TYPES = (
@@ -70,96 +72,9 @@ def image_shown(topic: str) -> bool:
     return "profile" in topic
 
 
-def _r(v: float, nd: int = 3) -> float | None:
-    return round(float(v), nd) if math.isfinite(v) else None
-
-
 def _namespace(topic: str) -> str:
     parts = [p for p in topic.split("/") if p]
     return parts[0] if len(parts) > 1 else ""
-
-
-class Track:
-    """A robot track kept for drawing, as segments: a jump of more than ``jump_m`` between two poses (a kidnap, a
-    re-anchor) starts a new segment. Points are at least ``min_step_m`` apart; past ``max_points`` every other point
-    is dropped and the step doubles, so a long run stays ``max_points`` long and covers all of it."""
-
-    def __init__(self, max_points: int = 2000, min_step_m: float = 0.02, jump_m: float = JUMP_M) -> None:
-        self.max_points = max(8, int(max_points))
-        self.min_step_m = float(min_step_m)
-        self.jump_m = float(jump_m)
-        self.segments: list[list[tuple[float, float]]] = []
-        self.pose: tuple[float, float, float] | None = None
-        self.cov_xy: tuple[float, float, float] | None = None
-        self.t = -math.inf
-
-    @property
-    def xy(self) -> list[tuple[float, float]]:
-        """Every kept point, segments joined."""
-        return [p for seg in self.segments for p in seg]
-
-    def add(self, x: float, y: float, yaw: float, t: float = math.nan,
-            cov_xy: tuple[float, float, float] | None = None) -> None:
-        """Append a pose (the latest pose is always kept, the point only when far enough from the last one)."""
-        jumped = self.pose is not None and math.hypot(x - self.pose[0], y - self.pose[1]) > self.jump_m
-        self.pose, self.cov_xy = (x, y, yaw), cov_xy
-        if math.isfinite(t):
-            self.t = t
-        if jumped or not self.segments:
-            self.segments.append([])
-        seg = self.segments[-1]
-        if seg and math.hypot(x - seg[-1][0], y - seg[-1][1]) < self.min_step_m:
-            return
-        seg.append((x, y))
-        if sum(len(sg) for sg in self.segments) > self.max_points:
-            self.segments = [sg[::2] + ([sg[-1]] if sg and len(sg) % 2 == 0 else []) for sg in self.segments]
-            self.min_step_m *= 2.0
-
-    def payload(self, role: str) -> dict:
-        """The track as the page draws it: points up to the latest pose, ``[null, null]`` between segments."""
-        pts: list[list[float | None]] = []
-        for i, seg in enumerate(self.segments):
-            if i:
-                pts.append([None, None])
-            pts += [[_r(x), _r(y)] for x, y in seg]
-        if self.pose is not None and self.segments and self.segments[-1] and self.segments[-1][-1] != self.pose[:2]:
-            pts.append([_r(self.pose[0]), _r(self.pose[1])])
-        return {"role": role, "points": pts,
-                "pose": [_r(v) for v in self.pose] if self.pose else None,
-                "cov": [_r(v, 5) for v in self.cov_xy] if self.cov_xy else None}
-
-
-def broken_polyline(pts: np.ndarray, jump_m: float = JUMP_M) -> list[list[float | None]]:
-    """(N, 2) points as the page's polyline, with ``[null, null]`` where consecutive points are more than
-    ``jump_m`` apart (SLAM's path across a re-anchor)."""
-    out: list[list[float | None]] = []
-    for i, (x, y) in enumerate(pts):
-        if i and math.hypot(x - pts[i - 1][0], y - pts[i - 1][1]) > jump_m:
-            out.append([None, None])
-        out.append([_r(x), _r(y)])
-    return out
-
-
-def pose_role(msgtype: str, topic: str) -> str:
-    """What a pose topic is: ``odom``, ``slam`` (SLAM's online pose), ``fix`` (the localizer) or ``pose``."""
-    if msgtype == "nav_msgs/msg/Odometry":
-        return "odom"
-    low = topic.lower()
-    if "slam" in low:
-        return "slam"
-    if "initialpose" in low or "local" in low:
-        return "fix"
-    return "pose"
-
-
-def marker_role(topic: str) -> str:
-    """What a MarkerArray topic is: ``aps`` (SLAM's AP map), ``devices`` (the IoT mapper) or ``markers``."""
-    low = topic.lower()
-    if "slam" in low or "ap_markers" in low:
-        return "aps"
-    if "iot" in low or "device" in low:
-        return "devices"
-    return "markers"
 
 
 class ViewState:
@@ -370,7 +285,7 @@ class ViewState:
         out: dict[str, tuple[float, float, float | None]] = {}
         for topic, ms in self.marker_sets.items():
             if marker_role(topic) == "aps":
-                for ap in _aps_from_markers(list(ms.values())):
+                for ap in aps_from_markers(list(ms.values())):
                     out[ap["label"]] = (ap["x"], ap["y"], ap["yaw"])
         return out
 
@@ -408,9 +323,9 @@ class ViewState:
                 if b.t < newest - RAY_TTL_S:
                     continue
                 theta = math.remainder(pose[2] + b.aoa_rad, 2 * math.pi)
-                rays.append({"router": name, "tx": b.txmac, "x": _r(pose[0]), "y": _r(pose[1]),
-                             "theta": _r(theta, 4), "sigma": _r(b.sigma_aoa_rad, 4), "rssi": _r(b.rssi_dbm, 1),
-                             "t": _r(b.t)})
+                rays.append({"router": name, "tx": b.txmac, "x": rounded(pose[0]), "y": rounded(pose[1]),
+                             "theta": rounded(theta, 4), "sigma": rounded(b.sigma_aoa_rad, 4),
+                             "rssi": rounded(b.rssi_dbm, 1), "t": rounded(b.t)})
         return {"rays": rays}
 
     def _routers(self) -> dict:
@@ -429,7 +344,7 @@ class ViewState:
                 "state": csi.get("state", ""), "message": csi.get("message", "")[:MAX_STRING_CHARS],
                 "chan": csi.get("chan") or next((k[1] for k in keys), 0), "bw": csi.get("bw", 0),
                 "datagrams": csi.get("datagrams_received", 0), "frames": csi.get("frames_published", 0),
-                "rate_hz": _r(csi.get("frame_rate_hz", math.nan), 1),
+                "rate_hz": rounded(csi.get("frame_rate_hz", math.nan), 1),
                 "csi_drops": sum(n for k, n in csi.get("drops", {}).items() if k not in FILTERED_DROPS),
                 "csi_filtered": sum(n for k, n in csi.get("drops", {}).items() if k in FILTERED_DROPS),
                 "csi_drop_reasons": csi.get("drops", {}),
@@ -445,8 +360,8 @@ class ViewState:
         t = self.t_latest if math.isfinite(self.t_latest) else None
         return {"source": self.source, "messages": self.messages, "drops": dict(self.drops),
                 "topics": {k: {"type": v[0], "messages": v[1]} for k, v in sorted(self.topic_counts.items())},
-                "t_latest": _r(t) if t is not None else None, "epoch": epoch,
-                "t_scene": _r(t - epoch, 2) if t is not None and epoch is not None else None,
+                "t_latest": rounded(t) if t is not None else None, "epoch": epoch,
+                "t_scene": rounded(t - epoch, 2) if t is not None and epoch is not None else None,
                 "version": self._version}
 
     def _build(self, key: str) -> dict:
@@ -462,18 +377,16 @@ class ViewState:
             return {"role": "slam_path" if "slam" in topic.lower() else "path",
                     "points": broken_polyline(self.paths[topic])}
         if kind == "fixes":
-            return {"role": "fix", "fixes": [[_r(t), _r(x), _r(y), _r(yaw, 4), [_r(c, 5) for c in cov] if cov
-                                              else None] for t, x, y, yaw, cov in self.fixes[topic]]}
+            return fixes_payload(self.fixes[topic])
         if kind == "markers":
-            return _markers_payload(topic, list(self.marker_sets[topic].values()))
+            return markers_payload(topic, list(self.marker_sets[topic].values()))
         if kind == "rays":
             return self._rays()
         if kind == "routers":
             return self._routers()
         if kind == "image":
             t, rgb = self.images[topic]
-            return {"router": _namespace(topic), "t": _r(t), "w": int(rgb.shape[1]), "h": int(rgb.shape[0]),
-                    "rgb": base64.b64encode(rgb.tobytes()).decode("ascii")}
+            return image_payload(_namespace(topic), t, rgb)
         if kind == "strings":
             return {"strings": dict(sorted(self.strings.items()))}
         return self._payloads[key]
@@ -495,7 +408,7 @@ class ViewState:
                 cached = self._encoded.get(key)
                 if cached is None or cached[0] != v:
                     try:
-                        cached = (v, _encode(self._payload(key)))
+                        cached = (v, encode_json(self._payload(key)))
                     except Exception as exc:  # noqa: BLE001 - one layer that cannot be drawn must not stop the rest
                         why = f"view: layer {key.split(':')[0]} failed ({type(exc).__name__})"
                         self.drops[why] = self.drops.get(why, 0) + 1
@@ -510,71 +423,4 @@ class ViewState:
         return {k: json.loads(v) for k, v in enc.items()}
 
 
-def _finite_or_none(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _finite_or_none(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite_or_none(x) for x in v]
-    return v
-
-
-def _encode(payload: dict) -> str:
-    """Compact JSON; a NaN or infinity anywhere becomes null (the page's JSON.parse refuses them)."""
-    try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False)
-    except ValueError:
-        return json.dumps(_finite_or_none(payload), separators=(",", ":"), allow_nan=False)
-
-
-def _aps_from_markers(ms: list[M.MarkerRecord]) -> list[dict]:
-    """SLAM's AP map markers: per AP a SPHERE (scale = max(0.2 m, 2 sigma) of the larger axis), an ARROW (yaw) and
-    a TEXT (id) with ids 3j, 3j+1, 3j+2 (apps/slam/node.py); a sphere's label/yaw come from its own triple."""
-    by_id = {(m.ns, m.id): m for m in ms}
-    out = []
-    for m in ms:
-        if m.type != M.SPHERE:
-            continue
-        text = by_id.get((m.ns, m.id + 2))
-        arrow = by_id.get((m.ns, m.id + 1))
-        out.append({"label": text.text if text is not None and text.type == M.TEXT else f"{m.ns}/{m.id}",
-                    "x": m.x, "y": m.y, "r2sigma": m.scale_x,
-                    "yaw": arrow.yaw if arrow is not None and arrow.type == M.ARROW else None})
-    return out
-
-
-def _markers_payload(topic: str, ms: list[M.MarkerRecord]) -> dict:
-    role = marker_role(topic)
-    if role == "aps":
-        aps = _aps_from_markers(ms)
-        return {"role": role, "aps": [{"label": a["label"], "x": _r(a["x"]), "y": _r(a["y"]),
-                                       "r2sigma": _r(a["r2sigma"]), "yaw": _r(a["yaw"], 4) if a["yaw"] is not None
-                                       else None} for a in aps]}
-    if role == "devices":
-        # the IoT mapper: per device id j a SPHERE ("devices"), a LINE_STRIP 2-sigma ellipse and a TEXT (its MAC)
-        dev: dict[int, dict] = {}
-        for m in ms:
-            d = dev.setdefault(m.id, {"label": "", "x": None, "y": None, "ellipse": []})
-            if m.type == M.SPHERE:
-                d["x"], d["y"] = _r(m.x), _r(m.y)
-            elif m.type == M.LINE_STRIP:
-                d["ellipse"] = [[_r(x), _r(y)] for x, y in m.points]
-            elif m.type == M.TEXT:
-                d["label"] = m.text
-                if d["x"] is None:
-                    d["x"], d["y"] = _r(m.x), _r(m.y)
-        return {"role": role, "devices": [d for _, d in sorted(dev.items()) if d["x"] is not None]}
-    shapes: list[dict] = []
-    for m in ms:
-        if m.type == M.LINE_STRIP or m.points:
-            shapes.append({"kind": "line", "points": [[_r(x), _r(y)] for x, y in m.points]})
-        elif m.type == M.TEXT:
-            shapes.append({"kind": "text", "x": _r(m.x), "y": _r(m.y), "text": m.text})
-        else:
-            shapes.append({"kind": "circle", "x": _r(m.x), "y": _r(m.y), "r": _r(max(m.scale_x, 0.05) / 2)})
-    return {"role": role, "shapes": shapes}
-
-
-__all__ = ["FILTERED_DROPS", "JUMP_M", "RAY_TTL_S", "SHOWN_TYPES", "Track", "Truth", "ViewState",
-           "broken_polyline", "image_shown", "marker_role", "normalise_type", "pose_role"]
+__all__ = ["FILTERED_DROPS", "RAY_TTL_S", "SHOWN_TYPES", "Truth", "ViewState", "image_shown", "normalise_type"]
