@@ -32,7 +32,9 @@ CHI2_2DOF_2SIGMA = 6.18        # chi-square quantile (2 dof) of a 2-sigma ellips
 MODEL = "wiros_real"
 #: demo overrides that tune a solver to the simulator's bearing errors; everything else (odometry noise, kidnap
 #: handling, the robot's speed) describes the scene and is kept
-_ERROR_MODEL_KEYS = {"slam.bearing_sigma_scale", "slam.init_min_robot_side"}
+_ERROR_MODEL_KEYS = {"slam.bearing_sigma_scale", "slam.init_min_robot_side", "slam.bearing_corr_length_m",
+                     "slam.link_bias_sigma_deg", "slam.init_max_region_m", "slam.init_max_sigma_m",
+                     "slam.relinearize_partial_check", "slam.reanchor_check_bearings"}
 
 
 @dataclass
