@@ -267,7 +267,7 @@ def _solve_biased_drive(truth, deltas, factor: str):
     position fixes (0.1 m) on every 10th keyframe, which make the heading (hence the bias) observable."""
     import gtsam
 
-    from wiros_slam.backend import BIAS, X, _BiasedOdometry, _odometry_factors
+    from wiros_slam.factors import BIAS, X, BiasedOdometry, odometry_factors
 
     g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
     g.add(gtsam.PriorFactorPose2(X(0), truth[0], gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
@@ -279,11 +279,11 @@ def _solve_biased_drive(truth, deltas, factor: str):
         prev, est = est, est.compose(d)          # initial guess: raw (biased) dead reckoning
         v.insert(X(k), est)
         if factor == "native":
-            for f in _odometry_factors(X(k - 1), X(k), BIAS, d, 0.01, 0.004, prev, est, 0.0):
+            for f in odometry_factors(X(k - 1), X(k), BIAS, d, 0.01, 0.004, prev, est, 0.0):
                 g.add(f)
         else:
             g.add(gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.array([0.01, 0.01, 0.004])),
-                                     [X(k - 1), X(k), BIAS], _BiasedOdometry(d)))
+                                     [X(k - 1), X(k), BIAS], BiasedOdometry(d)))
         if k % 10 == 0:
             g.add(gtsam.PoseTranslationPrior2D(X(k), truth[k], gtsam.noiseModel.Isotropic.Sigma(2, 0.1)))
     out = gtsam.LevenbergMarquardtOptimizer(g, v).optimize()
@@ -312,7 +312,7 @@ def test_backend_recovers_heading_bias_with_native_odometry_edges_only():
     import gtsam
 
     from wiros.sim.motion import OdometryNoise
-    from wiros_slam.backend import BIAS, X
+    from wiros_slam.factors import BIAS, X
 
     run = make_run(1)
     be = _drive(run)

@@ -7,7 +7,8 @@ Public API::
 The ``wiros slam`` CLI and the ``slam_node`` ROS 2 node are thin drivers of :class:`SlamBackend`.
 """
 
-from .backend import ApSpec, SlamBackend, SlamConfig
+from .backend import SlamBackend
+from .config import ApSpec, SlamConfig
 from .io import read_aps_yaml, read_odom_csv, write_aps_yaml, write_traj_csv
 
 __all__ = ["ApSpec", "SlamBackend", "SlamConfig", "read_aps_yaml", "read_odom_csv", "write_aps_yaml",

@@ -22,7 +22,7 @@ from wiros.aps import read_aps_yaml as read_aps
 from wiros.errors import InputFileError
 from wiros.poses import read_pose_csv
 
-from .backend import ApSpec
+from .config import ApSpec
 
 
 def read_odom_csv(path: str | Path) -> np.ndarray:

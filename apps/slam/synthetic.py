@@ -29,7 +29,7 @@ from wiros.sim.bearing_errors import BearingErrorModel
 from wiros.sim.model_bearings import path_distance_m
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, waypoint_trajectory
 
-from .backend import ApSpec
+from .config import ApSpec
 
 #: an office loop of 200 m (60 m x 40 m rectangle with rounded corners by the unicycle controller)
 LOOP_WAYPOINTS = np.array([[0.0, 0.0], [60.0, 0.0], [60.0, 40.0], [0.0, 40.0], [0.0, 0.0]])
