@@ -1,4 +1,8 @@
-"""Load bench: N virtual routers on 127.0.0.x -> N CSI nodes -> one bearing node, over loopback UDP and DDS.
+"""Load bench: N virtual routers on 127.0.0.x -> N CSI nodes -> bearings, over loopback UDP and DDS.
+
+Topologies (``--topology``): ``bearing-node`` (the CSI nodes publish ``csi``, remapped to one ``/csi``, and one
+bearing node computes the bearings) or ``in-process`` (every CSI node runs with ``bearings: true`` and publishes
+``bearing_estimate`` itself; no bearing node, nobody subscribes to ``csi``).
 
 Every router (``bench/load/router_proc.py``, no SSH; configured through its control socket) hears one 4x4 AP at
 ``--rate`` frames/s on 36/80 MHz (16 datagrams per frame). Modes: ``live`` (each router runs the channel simulator)
@@ -7,14 +11,16 @@ or ``replay`` (each router replays a 1 s loop of simulated datagrams from memory
 Accounting per router: datagrams sent (router-side emitter counter), datagrams received by the CSI node's socket,
 kernel drops (``/proc/net/udp`` via the node's status) and the granted SO_RCVBUF, frames published (node status) and
 Wifi messages received by a subscriber in this process (raw subscription, counted per ``frame_id`` = rx_id).
-Bearing latency: receive time of each rf_msgs/Bearing at a subscriber here minus its header stamp (the first
-datagram's kernel receive time; same host clock). Every ``--sample-s`` the RSS and CPU time of every child process
+Bearing latency: receive time of each rf_msgs/Bearing (in-process: rf_msgs/BearingEstimate) at a subscriber here
+minus its header stamp (the first datagram's kernel receive time; same host clock). In-process, per receiver: frames
+delivered (= assembled by the CSI node), bearings published and drops by reason (the node's ``bearing_status``),
+bearings received here, and the fraction bearings / delivered. Every ``--sample-s`` the RSS and CPU time of every child process
 are sampled; slopes (least squares) of RSS and CPU% over the run are reported per process kind.
 
 Bounded: a hard deadline, every child in its own process group, all killed in ``finally``; ports checked free.
 Appends a section to bench/RESULTS.md unless ``--no-write``.
 
-Run: .venv/bin/python bench/bench_load.py --mode replay --rate 200 --duration 60
+Run: .venv/bin/python bench/bench_load.py --mode replay --rate 200 --duration 60 [--topology in-process]
 """
 
 from __future__ import annotations
@@ -134,14 +140,18 @@ def cdr_frame_id(raw: bytes) -> str:
 
 
 class Observer:
-    """rclpy node in this process: counts Wifi per rx_id (raw), bearing latency, last CSI status per rx_id."""
+    """rclpy node in this process: counts Wifi per rx_id (raw), bearing latency, last CSI status per rx_id; with
+    ``in_process`` the CSI nodes' own bearing_estimate (raw: stamp and count per receiver) and bearing_status."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, in_process: bool = False) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
-        from rf_msgs.msg import Bearing, CsiStatus, Wifi
+        from rf_msgs.msg import Bearing, BearingEstimate, CsiStatus, Wifi
+
+        from wiros.ros.convert import serialized_stamp_s, time_from_msg
         self.rclpy = rclpy
+        self._stamp_s, self._raw_stamp_s = time_from_msg, serialized_stamp_s
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
         self.node = rclpy.create_node("load_bench_observer", context=self.ctx)
@@ -153,12 +163,19 @@ class Observer:
         self.status: dict[str, object] = {}
         self.counting = False
         q = QoSProfile(depth=100)
-        self.node.create_subscription(Wifi, "/csi", self._on_wifi, q, raw=True)
-        self.node.create_subscription(Bearing, "/bearing", self._on_bearing, q)
+        self.bearing_status: dict[str, object] = {}      # per-receiver bearing status (frames in/out, drops)
+        self.estimates: dict[int, int] = {}              # in-process: bearing_estimate received per router index
+        if in_process:
+            for i in range(n):
+                self.node.create_subscription(BearingEstimate, f"/r{i + 1}/bearing_estimate",
+                                              lambda raw, i=i: self._on_estimate(i, raw), q, raw=True)
+                self.node.create_subscription(CsiStatus, f"/r{i + 1}/bearing_status", self._on_bearing_status, 10)
+        else:
+            self.node.create_subscription(Wifi, "/csi", self._on_wifi, q, raw=True)
+            self.node.create_subscription(Bearing, "/bearing", self._on_bearing, q)
+            self.node.create_subscription(CsiStatus, "/status", self._on_bearing_status, 50)
         for i in range(n):
             self.node.create_subscription(CsiStatus, f"/r{i + 1}/status", self._on_status, 10)
-        self.bearing_status: dict[str, object] = {}      # the bearing node's per-receiver status (frames in/out)
-        self.node.create_subscription(CsiStatus, "/status", self._on_bearing_status, 50)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
@@ -174,10 +191,20 @@ class Observer:
 
     def _on_bearing(self, msg) -> None:
         now = time.time()
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if self.counting:
-            self.latency_s.append(now - stamp)
+            self.latency_s.append(now - self._stamp_s(msg.header.stamp))
             self.latency_t.append(now)
+
+    def _on_estimate(self, i: int, raw: bytes) -> None:
+        now = time.time()
+        if self.counting:
+            self.latency_s.append(now - self._raw_stamp_s(raw))
+            self.latency_t.append(now)
+            self.estimates[i] = self.estimates.get(i, 0) + 1
+
+    def status_time_s(self, msg) -> float:
+        """The header stamp of a status message, s."""
+        return self._stamp_s(msg.header.stamp)
 
     def _on_status(self, msg) -> None:
         self.status[msg.rx_id] = msg
@@ -206,7 +233,11 @@ def run(args: argparse.Namespace) -> dict:
     hard_deadline = time.monotonic() + args.duration + 240
     ports = [free_udp_port() for _ in range(args.routers)]
     addrs = [f"127.0.0.{i + 2}" for i in range(args.routers)]
-    result: dict = {"mode": args.mode, "routers": args.routers, "rate_hz": args.rate, "duration_s": args.duration}
+    in_process = args.topology == "in-process"
+    result: dict = {"mode": args.mode, "topology": args.topology, "routers": args.routers, "rate_hz": args.rate,
+                    "duration_s": args.duration, "algorithm": args.algorithm}
+    if in_process:
+        result["batch_s"] = args.batch_s
     obs = None
     try:
         from wiros.csi.router_commands import configure_command
@@ -226,27 +257,32 @@ def run(args: argparse.Namespace) -> dict:
                 if p.poll() is not None or time.monotonic() > hard_deadline:
                     raise RuntimeError(f"router {i + 1} did not start: {(tmp / f'router{i + 1}.log').read_text()}")
                 time.sleep(0.2)
-        obs = Observer(args.routers)
+        obs = Observer(args.routers, in_process=in_process)
         nodes = []
         for i, (addr, port) in enumerate(zip(addrs, ports)):
             params = tmp / f"csi{i + 1}.yaml"
-            params.write_text(json.dumps({"/**": {"ros__parameters": dict(
-                configure_router=False, router_address=addr, udp_bind_address="127.0.0.1", udp_port=port,
-                udp_rcvbuf_bytes=args.rcvbuf, channel=36, bw=80, status_period_s=1.0)}}))
+            values: dict = dict(configure_router=False, router_address=addr, udp_bind_address="127.0.0.1",
+                                udp_port=port, udp_rcvbuf_bytes=args.rcvbuf, channel=36, bw=80, status_period_s=1.0)
+            if in_process:
+                values.update({"bearings": True, "bearings_batch_s": args.batch_s, "bearing.algorithm": args.algorithm,
+                               "bearing.window": 1})
+            params.write_text(json.dumps({"/**": {"ros__parameters": values}}))
+            remap = [] if in_process else ["-r", "csi:=/csi"]
             nodes.append(kids.start("csi_node", [sys.executable, "-m", "wiros.ros.csi_node", "--ros-args", "-r",
-                                                 f"__ns:=/r{i + 1}", "-r", "csi:=/csi", "--params-file", str(params)],
+                                                 f"__ns:=/r{i + 1}", *remap, "--params-file", str(params)],
                                     env, tmp / f"csi{i + 1}.log"))
-        kids.start("bearing_node", [sys.executable, "-m", "wiros.ros.bearing_node", "--ros-args", "-r", "csi:=/csi",
-                                    "-r", "bearing:=/bearing", "-p", "publish_profile:=false",
-                                    "-p", "publish_channel:=false", "-p", "publish_marker:=false",
-                                    "-p", f"algorithm:={args.algorithm}", "-p", "window:=1",
-                                    "-p", "queue_depth:=100"], env, tmp / "bearing.log")
+        if not in_process:
+            kids.start("bearing_node", [sys.executable, "-m", "wiros.ros.bearing_node", "--ros-args", "-r",
+                                        "csi:=/csi", "-r", "bearing:=/bearing", "-p", "publish_profile:=false",
+                                        "-p", "publish_channel:=false", "-p", "publish_marker:=false",
+                                        "-p", f"algorithm:={args.algorithm}", "-p", "window:=1",
+                                        "-p", "queue_depth:=100"], env, tmp / "bearing.log")
         # wait for every CSI node's status before starting the routers' streams
         while len(obs.status) < args.routers:
             if time.monotonic() > hard_deadline - args.duration - 60:
                 raise RuntimeError(f"only {len(obs.status)} CSI nodes reported status")
             time.sleep(0.5)
-        time.sleep(3.0)   # let the bearing node subscribe
+        time.sleep(3.0)   # let the bearing node (in-process: this observer) subscribe
         granted = []
         for i in range(args.routers):
             log = (tmp / f"csi{i + 1}.log").read_text()
@@ -281,9 +317,19 @@ def run(args: argparse.Namespace) -> dict:
         elapsed = time.time() - t_start
         t_stop = time.time()
         time.sleep(3.0)                       # drain sockets, DDS and a fresh status from every node
-        while time.time() - t_stop < 15 and not all(
-                st.header.stamp.sec > t_stop + 1 for st in obs.status.values()):
+
+        def drained() -> bool:
+            if not all(obs.status_time_s(st) > t_stop + 1 for st in obs.status.values()):
+                return False
+            if not in_process:
+                return True
+            # every assembled frame went through the bearing stage (its backlog may outlast the stream)
+            bsts = [obs.bearing_status.get(a) for a in addrs]
+            return all(b is not None and obs.status_time_s(b) > t_stop + 1 and obs.status.get(a) is not None
+                       and b.datagrams_received == obs.status[a].frames_published for a, b in zip(addrs, bsts))
+        while time.time() - t_stop < (60 if in_process else 15) and not drained():
             time.sleep(0.5)
+        result["drain_s"] = round(time.time() - t_stop, 1)
         obs.counting = False
         per = []
         for i, (p, sd) in enumerate(routers):
@@ -296,11 +342,22 @@ def run(args: argparse.Namespace) -> dict:
                             published=int(st.frames_published) if st else 0,
                             subscribed=obs.wifi.get(addrs[i], 0)))
             bst = obs.bearing_status.get(addrs[i])
-            if bst is not None:   # cumulative since the node started (it saw no frames before the streams began)
+            if bst is not None and in_process:   # the CSI node's own stage: frames in = bearings + drops
+                bdrops = dict(zip(bst.drop_reasons, map(int, bst.drop_counts)))
+                delivered = per[-1]["published"]
+                per[-1].update(delivered_frames=delivered, stage_in=int(bst.datagrams_received),
+                               bearings=int(bst.frames_published), bearing_drops=bdrops,
+                               bearings_received=obs.estimates.get(i, 0),
+                               fraction=round(int(bst.frames_published) / max(1, delivered), 4))
+            elif bst is not None:   # cumulative since the node started (it saw no frames before the streams began)
                 per[-1].update(bearing_node_in=int(bst.datagrams_received), bearing_node_out=int(bst.frames_published),
                                bearing_node_drops=dict(zip(bst.drop_reasons, map(int, bst.drop_counts))))
         result["elapsed_s"] = round(elapsed, 1)
         result["per_router"] = per
+        if in_process:
+            fractions = [p.get("fraction", 0.0) for p in per]
+            result["fraction_min"] = min(fractions) if fractions else 0.0
+            result["bearings_published"] = sum(p.get("bearings", 0) for p in per)
         lat = np.asarray(obs.latency_s)
         result["bearings"] = int(lat.size)
         if lat.size:
@@ -374,6 +431,17 @@ def summary_rows(r: dict) -> list[str]:
             f"{tot['subscribed']} | {r.get('bearings', 0)} | {lat.get('p50', '-')} / {lat.get('p99', '-')} |"]
 
 
+def per_receiver_rows(r: dict) -> list[str]:
+    """Markdown rows of an in-process run: per receiver, frames delivered (assembled), bearings published, drops by
+    reason, the fraction bearings / delivered and the bearings this process received."""
+    rows = ["| receiver | delivered frames | bearings | drops | fraction | received here |", "|---|---|---|---|---|---|"]
+    for p in r.get("per_router", []):
+        drops = ", ".join(f"{k} {v}" for k, v in sorted(p.get("bearing_drops", {}).items())) or "0"
+        rows.append(f"| {p['rx']} | {p.get('delivered_frames', 0)} | {p.get('bearings', 0)} | {drops} | "
+                    f"{100 * p.get('fraction', 0.0):.2f} % | {p.get('bearings_received', 0)} |")
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mode", choices=("live", "replay"), default="replay")
@@ -383,6 +451,10 @@ def main() -> int:
     ap.add_argument("--sample-s", type=float, default=3.0)
     ap.add_argument("--rcvbuf", type=int, default=8 * 1024 * 1024, help="requested SO_RCVBUF per CSI node")
     ap.add_argument("--algorithm", default="full_svd")
+    ap.add_argument("--topology", choices=("bearing-node", "in-process"), default="bearing-node",
+                    help="bearing-node: CSI nodes -> /csi -> one bearing node; in-process: CSI nodes with "
+                         "bearings: true, no bearing node")
+    ap.add_argument("--batch-s", type=float, default=0.1, help="in-process: the CSI nodes' bearings_batch_s")
     ap.add_argument("--json", help="also write the raw result here")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
@@ -391,6 +463,8 @@ def main() -> int:
     r = run(args)
     text = json.dumps(r, indent=1)
     print(text)
+    if args.topology == "in-process":
+        print("\n".join(per_receiver_rows(r)))
     if args.json:
         Path(args.json).write_text(text)
     if not args.no_write:

@@ -3,7 +3,9 @@
 #   python -m wiros.ros.csi_node --ros-args -r __ns:=/router1 --params-file csi_node.yaml   # one node per router
 # Types are fixed by the defaults: write floats with a decimal point (scan_period_s: 5.0, not 5).
 # Invalid values: the node logs why and exits with status 2. Publishes csi, rssi, status, aps, channel_switch;
-# serves configure_csi (all relative to the node's namespace).
+# serves configure_csi (all relative to the node's namespace). csi and rssi are built and published only while
+# someone subscribes to them. With bearings: true also bearing_estimate, bearing (while subscribed) and
+# bearing_status (per (rx_id, chan, bw): frames in, bearings out, drops by reason).
 /**:
   ros__parameters:
     # --- Router SSH. The password is best given in ssh_password_file or $WIROS_SSH_PASSWORD (never on a command line).
@@ -53,3 +55,23 @@
     publish_depth: 10                       # history depth of the csi publisher (reliable: how far a subscriber may fall behind)
     reconfigure_after_s: 10.0               # re-apply the router configuration after this long without frames, s (0 = off; recovers from a router reboot)
     service_timeout_s: 60.0                 # how long configure_csi waits for the router, s
+    # --- In-process bearings (no separate bearing node, no Wifi message in between). The bearing.* parameters are
+    # bearing_node's (same meaning and default, see bearing_node.yaml); used only with bearings: true.
+    bearings: false                         # estimate bearings in this process and publish bearing_estimate beside csi (parameters bearing.*, as in bearing_node.yaml; no separate bearing node needed)
+    bearings_batch_s: 0.1                   # in-process bearings: frames wait up to this long to be estimated as one batch, s (CPU per frame falls with the batch; adds up to this much latency, also to csi)
+    bearing.array: "rtac86u_ula"            # receive array: preset name (rtac86u_ula, square_0019) or array YAML path
+    bearing.algorithm: "full_svd"           # estimator: one of aoa_only, aod, fft, full_svd, music, rx_svd, spotfi
+    bearing.calibration: ""                 # calibration file(s)/directory(ies), separated by ':' or ',' ('' = none, uncalibrated)
+    bearing.require_calibration: false      # drop frames whose (rx_id, chan, bw) has no calibration
+    bearing.tx_array: ""                    # transmitter array (preset or YAML) for AoD of MIMO transmitters ('' = no AoD)
+    bearing.rssi_threshold_dbm: -65.0       # drop frames below this RSSI, dBm (frames without RSSI are kept)
+    bearing.window: 10                      # frames per transmitter window (1 for a fast-turning robot)
+    bearing.window_s: 2.0                   # maximum age of a frame in the window, s
+    bearing.max_transmitters: 256           # transmitter windows kept (least recently heard evicted)
+    bearing.ttl_s: 30.0                     # forget a transmitter after this long without frames, s
+    bearing.n_theta: 181                    # angle grid points
+    bearing.range_min_m: -20.0              # first relative path length of the range grid, m
+    bearing.range_max_m: 60.0               # last relative path length of the range grid, m
+    bearing.n_range: 100                    # range grid points
+    bearing.frame_id: ""                    # frame_id of published messages ('' = the receiver's rx_id)
+    bearing.sigma_floor_deg: -1.0           # multipath sigma floor added in quadrature, deg (< 0: per bandwidth, 13 at 20 MHz from real rooms; the simulator's scenes need about 6)

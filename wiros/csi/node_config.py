@@ -1,7 +1,8 @@
 """The CSI node's parameters (ROS-free): the table of names, defaults and meanings, and their validation.
 
 :func:`validate_config` is what ``csi_node`` runs on its declared parameters at start-up and what the tests call
-directly; every parameter is documented in ``wiros/config/csi_node.yaml``.
+directly; every parameter is documented in ``wiros/config/csi_node.yaml``. The in-process bearings' ``bearing.*``
+parameters (with ``bearings: true``) are bearing_node's and are validated by the node (:mod:`wiros.ros.csi_bearings`).
 """
 
 from __future__ import annotations
@@ -71,6 +72,10 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "reconfigure_after_s": (10.0, "re-apply the router configuration after this long without frames, s (0 = off;"
                                   " recovers from a router reboot)"),
     "service_timeout_s": (60.0, "how long configure_csi waits for the router, s"),
+    "bearings": (False, "estimate bearings in this process and publish bearing_estimate beside csi (parameters "
+                        "bearing.*, as in bearing_node.yaml; no separate bearing node needed)"),
+    "bearings_batch_s": (0.1, "in-process bearings: frames wait up to this long to be estimated as one batch, s "
+                              "(CPU per frame falls with the batch; adds up to this much latency, also to csi)"),
 }
 RUNTIME_PARAMETERS = ("channel", "bw", "mac_filter")
 
@@ -140,6 +145,8 @@ def validate_config(values: dict, env: Mapping[str, str] | None = None, node_nam
     check(v["retry_base_delay_s"] >= 0, "retry_base_delay_s must be >= 0")
     check(1 <= v["retry_attempts"] <= 100, "retry_attempts must be in 1..100")
     check(1 <= v["publish_depth"] <= 10_000, "publish_depth must be in 1..10000")
+    check(math.isfinite(v["bearings_batch_s"]) and 0 <= v["bearings_batch_s"] <= 10,
+          "bearings_batch_s must be in 0..10")
     try:
         SwitchConfig(v["switch_margin_db"], v["switch_min_dwell_s"], v["switch_stale_after_s"], 1.0,
                      v["switch_bw"] or None).validate()

@@ -1,7 +1,14 @@
 """ROS 2 CSI node (``csi_node``, node name ``wiros_csi_node``): a thin adapter around the ROS-free core.
 
 - :class:`~wiros.csi.receiver.CsiReceiver` reads the router's UDP datagrams on its own thread and the node publishes
-  every frame as ``csi`` (rf_msgs/Wifi) and ``rssi`` (rf_msgs/Rssi). Reception never waits for SSH.
+  every frame as ``csi`` (rf_msgs/Wifi) and ``rssi`` (rf_msgs/Rssi) while anyone subscribes to them (nothing is
+  built or published for a topic without subscribers; a subscriber that appears gets the next frames). Reception
+  never waits for SSH.
+- ``bearings: true``: the frames also go through an in-process bearing stage (:mod:`wiros.ros.csi_bearings`,
+  parameters ``bearing.*`` as in ``bearing_node``) that publishes ``bearing_estimate`` (and ``bearing``) beside
+  ``csi``, with per-receiver counters on ``bearing_status``: no separate bearing node, no Wifi message in between.
+  Frames are estimated in batches of up to ``bearings_batch_s`` (the receive loop then drains the socket once per
+  batch instead of once per datagram burst: fewer, larger decodes and estimates; csi waits as long).
 - :class:`~wiros.csi.router.RouterWorker` runs all SSH operations (configure, beacon, scan, switch) on a background
   thread with retries; while the router is unreachable the node keeps publishing what it receives.
 - ``status`` (rf_msgs/CsiStatus) once per ``status_period_s``; ``aps`` (rf_msgs/AccessPoints) after each scan;
@@ -31,21 +38,29 @@ from rclpy.node import Node
 from rf_msgs.msg import AccessPoints, ChannelSwitch, CsiStatus, Rssi, Wifi
 from rf_msgs.srv import ConfigureCSI
 
+from wiros.bearing.blas import limit_blas_threads
 from wiros.csi.capture_control import Capture, CaptureControl
-from wiros.csi.node_config import (NODE_NAME, PARAMETERS, PASSWORD_ENV, RUNTIME_PARAMETERS, CsiNodeConfig,
-                                   validate_config)
+from wiros.csi.frames import Frame
+from wiros.csi.node_config import PARAMETERS as CSI_PARAMETERS
+from wiros.csi.node_config import NODE_NAME, PASSWORD_ENV, RUNTIME_PARAMETERS, CsiNodeConfig, validate_config
 from wiros.csi.receiver import CsiReceiver, ReceiverStats
 from wiros.csi.scanner import AccessPoint
 from wiros.csi.source import UdpSource
 from wiros.csi.switching import SwitchRecord
+from wiros.errors import ParameterError
 from wiros.resources import config_path
+from wiros.ros import csi_bearings
+from wiros.ros.bearing_params import BearingNodeConfig
+from wiros.ros.csi_bearings import InProcessBearings, validate_stage_config
 from wiros.ros.convert import (access_points_msg, channel_switch_msg, clock_now_s, frame_to_wifi_msg,
                                receiver_status_msg, rssi_msg)
 from wiros.ros.runtime import run_node
 from wiros.secret_env import take_env_secret
 from wiros.sim.simclock import SimClock
 
-# the parameter table and its validation are ROS-free (wiros.csi.node_config); re-exported for the node's users
+# the receiver's parameter table and its validation are ROS-free (wiros.csi.node_config), re-exported for the node's
+# users; PARAMETERS is every parameter the node declares: those and the in-process bearings' bearing.* ones
+PARAMETERS: dict[str, tuple[Any, str]] = {**CSI_PARAMETERS, **csi_bearings.PARAMETERS}
 __all__ = ["NODE_NAME", "PARAMETERS", "PASSWORD_ENV", "RUNTIME_PARAMETERS", "CsiNode", "CsiNodeConfig", "main",
            "validate_config"]
 
@@ -62,7 +77,7 @@ class CsiNode(Node):
         secret = take_env_secret(PASSWORD_ENV)   # also scrubbed from /proc/<pid>/environ (`ps e`)
         if secret is not None:
             env[PASSWORD_ENV] = secret
-        self.cfg = validate_config(values, env=env, node_name=self.get_fully_qualified_name())
+        self.cfg, bearing_cfg = _validate(values, env, self.get_fully_qualified_name())
         self.undeclare_parameter("ssh_password")   # keep a password given as a parameter off the ROS graph
         c = self.cfg
         capture = Capture.initial(c)
@@ -91,6 +106,11 @@ class CsiNode(Node):
         self.pub_status = self.create_publisher(CsiStatus, "status", 10)
         self.pub_aps = self.create_publisher(AccessPoints, "aps", 3)
         self.pub_switch = self.create_publisher(ChannelSwitch, "channel_switch", 10)
+        self.bearings: InProcessBearings | None = None
+        if bearing_cfg is not None:
+            limit_blas_threads(1)     # as bearing_node: small products, threads only contend on a loaded machine
+            self.bearings = InProcessBearings(self, bearing_cfg, now_s=self._now_s, log=self.get_logger(),
+                                              batch_s=c.bearings_batch_s)
         self._service_group = MutuallyExclusiveCallbackGroup()
         self.create_service(ConfigureCSI, "configure_csi", self._on_configure, callback_group=self._service_group)
         # steady: the status (and its watchdog) keeps running while a simulated clock is paused
@@ -111,23 +131,43 @@ class CsiNode(Node):
     # --- reception ---------------------------------------------------------------------------------------------
     def _rx_loop(self) -> None:
         while not self._stop.is_set():
+            wait_s = self.bearings.wait_s() if self.bearings is not None else None
+            if wait_s:     # frames wait for their bearing batch: let datagrams pile up, then drain them at once
+                self._stop.wait(wait_s)
             try:
-                frames = self.receiver.poll(0.1)
+                frames = self.receiver.poll(0.1 if wait_s is None else 0.0)
             except Exception as exc:  # noqa: BLE001 - the socket failing must not kill the node silently
                 self.get_logger().error(f"UDP reception failed: {exc}")
                 self._stop.wait(1.0)
                 continue
-            for f in frames:
-                try:
+            self._publish_frames(frames)
+            if self.bearings is not None:
+                self.bearings.add(frames)
+                if self.bearings.wait_s() == 0.0:
+                    self.bearings.flush()
+        if self.bearings is not None:
+            self.bearings.flush()            # what still waited: estimated and counted
+
+    def _publish_frames(self, frames: list[Frame]) -> None:
+        """``csi``, ``rssi`` and channel-switch bookkeeping of the frames one poll returned."""
+        if not frames:
+            return
+        # rclpy converts (and the 65 KB Wifi message is built) even when nobody listens: skip unheard topics
+        want_csi = self.pub_csi.get_subscription_count() > 0
+        want_rssi = self.pub_rssi.get_subscription_count() > 0
+        for f in frames:
+            try:
+                if want_csi:
                     self.pub_csi.publish(frame_to_wifi_msg(f))
+                if want_rssi:
                     self.pub_rssi.publish(rssi_msg(f, self.cfg.rx_id))
-                except Exception as exc:  # noqa: BLE001 - e.g. publishing during shutdown
-                    if self._stop.is_set():
-                        return
-                    self.get_logger().warning(f"publish failed: {exc}")
-                rec = self.control.observe_frame(f)
-                if rec is not None:
-                    self._publish_switch(rec)
+            except Exception as exc:  # noqa: BLE001 - e.g. publishing during shutdown
+                if self._stop.is_set():
+                    return
+                self.get_logger().warning(f"publish failed: {exc}")
+            rec = self.control.observe_frame(f)
+            if rec is not None:
+                self._publish_switch(rec)
 
     # --- publishing what capture control reports ---------------------------------------------------------------
     def _publish_aps(self, aps: list[AccessPoint], t_s: float) -> None:
@@ -153,6 +193,8 @@ class CsiNode(Node):
     def _publish_status(self) -> None:
         s = self._send_status()
         self.control.watchdog(s.last_frame_t)
+        if self.bearings is not None:
+            self.bearings.publish_status(self.control.capture.channel)
 
     def _send_status(self) -> ReceiverStats:
         with self._status_lock:        # the timer and the router worker (busy changes) both publish
@@ -181,6 +223,25 @@ class CsiNode(Node):
         self._rx_thread.join(2.0)
         self.control.shutdown()
         self.receiver.close()
+
+
+def _validate(values: dict, env: dict, node_name: str) -> tuple[CsiNodeConfig, BearingNodeConfig | None]:
+    """The receiver's configuration and, with ``bearings``, the in-process bearings' one; one
+    :class:`ParameterError` naming the problems of both."""
+    problems: list[str] = []
+    cfg = bearing_cfg = None
+    try:
+        cfg = validate_config({n: values[n] for n in CSI_PARAMETERS}, env=env, node_name=node_name)
+    except ParameterError as exc:
+        problems.append(str(exc))
+    if values.get("bearings"):
+        try:
+            bearing_cfg = validate_stage_config(values)
+        except ParameterError as exc:
+            problems.append(str(exc))
+    if problems or cfg is None:
+        raise ParameterError("; ".join(problems))
+    return cfg, bearing_cfg
 
 
 def main(args: list[str] | None = None) -> int:
