@@ -184,6 +184,7 @@ def _ap_map(a: DemoAnalysis, rec: Recording) -> None:
                     for k, (x, y, sig) in est.items()}
         s["aps_mapped"] = f"{len(est)}/{len(plan.aps)}"
         s["ap_error_median_m"] = float(np.median([ap.error_m for ap in a.ap_est.values()]))
+        s["ap_sigma_median_m"] = float(np.median([ap.sigma_m for ap in a.ap_est.values()]))   # reported, 1-sigma
     else:
         a.missing["aps"] = ("slam_node not in the graph: " + plan.missing["slam"] if "slam" in plan.missing else
                             "the SLAM back end published no AP estimate during the run (APs enter its map once "
