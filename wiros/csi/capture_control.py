@@ -2,7 +2,7 @@
 router operation that sets it: configuration at start-up and on request, the periodic access-point scan, the
 automatic channel switch and the no-frames watchdog.
 
-All router operations run on the :class:`~wiros.csi.router.RouterWorker` thread; requests (the service, parameter
+All router operations run on the :class:`~wiros.csi.router_worker.RouterWorker` thread; requests (the service, parameter
 changes, timers) come from other threads and read the current :class:`Capture` under a lock. The node supplies the
 time base (``now_s``), a logger, and callbacks that publish a scan's access points and a status when a router
 operation starts or ends; the channel switches that the frame stream completes are returned to it

@@ -9,7 +9,7 @@
   ``csi``, with per-receiver counters on ``bearing_status``: no separate bearing node, no Wifi message in between.
   Frames are estimated in batches of up to ``bearings_batch_s`` (the receive loop then drains the socket once per
   batch instead of once per datagram burst: fewer, larger decodes and estimates; csi waits as long).
-- :class:`~wiros.csi.router.RouterWorker` runs all SSH operations (configure, beacon, scan, switch) on a background
+- :class:`~wiros.csi.router_worker.RouterWorker` runs all SSH operations (configure, beacon, scan, switch) on a background
   thread with retries; while the router is unreachable the node keeps publishing what it receives.
 - ``status`` (rf_msgs/CsiStatus) once per ``status_period_s``; ``aps`` (rf_msgs/AccessPoints) after each scan;
   ``channel_switch`` (rf_msgs/ChannelSwitch) with the measured downtime of each channel change.
