@@ -136,6 +136,18 @@ def test_scene_with_an_odometry_typo_fails_at_load(tmp_path):
     assert Scene.load(scene).robots[0].odometry == {"heading_bias_rad_per_m": 0.01}
 
 
+def test_a_trajectory_typo_is_an_error_not_the_default_speed():
+    import numpy as np
+
+    from wiros.sim.motion import trajectory_from_spec
+    spec = {"type": "waypoints", "points": [[0, 0], [5, 0]], "speed_mps": 1.0}
+    assert trajectory_from_spec(spec, 10.0, np.random.default_rng(0)).pose_at(2.0)[0] == pytest.approx(2.0, abs=0.2)
+    with pytest.raises(ParameterError, match=r"trajectory type 'waypoints': unknown key\(s\) \['speed'\]"):
+        trajectory_from_spec({**spec, "speed": 2.0}, 10.0, np.random.default_rng(0))
+    with pytest.raises(ParameterError, match=r"trajectory type 'static': unknown key\(s\) \['points'\]"):
+        trajectory_from_spec({"type": "static", "points": [[0, 0]]}, 10.0, np.random.default_rng(0))
+
+
 def test_scene_keys_keep_their_messages(tmp_path):
     from wiros.sim.errors import SceneError
     from wiros.sim.scene import Scene

@@ -125,8 +125,13 @@ def random_pattern(centre_xy: tuple[float, float], radius_m: float, duration_s: 
 
 
 def trajectory_from_spec(spec: dict, duration_s: float, rng: np.random.Generator) -> Trajectory:
-    """Build a trajectory from a scene's ``trajectory`` mapping (``type``: static | waypoints | random)."""
+    """Build a trajectory from a scene's ``trajectory`` mapping (``type``: static | waypoints | random); a key the
+    type does not use raises :class:`ParameterError` (a misspelt ``speed_mps`` must not silently drive at 0.5)."""
     kind = spec.get("type", "waypoints")
+    allowed = {"static": {"pose"}, "waypoints": {"points", "speed_mps", "dt_s", "loop"},
+               "random": {"centre", "radius_m", "speed_mps", "dt_s"}}.get(kind, set()) | {"type"}
+    check_keys(spec, allowed, lambda unknown, known: ParameterError(
+        f"trajectory type {kind!r}: unknown key(s) {sorted(map(str, unknown))}; known: {known}"))
     speed = float(spec.get("speed_mps", 0.5))
     dt = float(spec.get("dt_s", 0.02))
     if kind == "static":
