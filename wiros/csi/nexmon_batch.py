@@ -188,8 +188,7 @@ def validate_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = 
         chip_names = tuple(sorted({chip_name(int(v), chip) for v in _distinct(hdr["chip"][rows])}))
         h = hdr[rows]
         new_format = ~((h["rssi"] == 0x11) & (h["fc"] == 0x11))
-        unique_macs, mac_index = np.unique(_mac_keys(h["mac"]), return_inverse=True)
-        macs = np.array([mac_to_str(int(m).to_bytes(8, "little")[:6]) for m in unique_macs], dtype=object)[mac_index]
+        macs = _mac_strings(h["mac"])
         # a valid row's length fixes its nfft (18 + 4 * nfft bytes), so each nfft comes from one length only
         out[words_per_row] = PackedBatch(
             t[idx[rows]], src_arr[idx[rows]], macs, h["seq"].astype(np.int64), core[rows], nss[rows],
@@ -199,10 +198,27 @@ def validate_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = 
     return out, drops
 
 
+_SMALL_ROWS = 1024  # below this many rows a Python set beats the array passes (a live wake-up, not a capture)
+
+
 def _distinct(values: np.ndarray) -> np.ndarray:
     """Sorted distinct values of small non-negative integers (lengths, chanspecs, chip ids). ``np.unique`` would
-    do, but in numpy 2 it imports numpy.ma (~30 ms of a ~0.8 s ``wiros decode``)."""
+    do, but in numpy 2 it imports numpy.ma (~30 ms of a ~0.8 s ``wiros decode``); a bincount over 16-bit values
+    costs ~20 us, so short arrays go through a set."""
+    if values.size < _SMALL_ROWS:
+        return np.array(sorted(set(values.tolist())), dtype=np.intp)
     return np.flatnonzero(np.bincount(values.astype(np.intp, copy=False)))
+
+
+def _mac_strings(fields: np.ndarray) -> np.ndarray:
+    """The 6-byte MAC fields as ``"aa:bb:.."`` strings (an object array), each distinct MAC formatted once."""
+    keys = _mac_keys(fields)
+    if keys.size < _SMALL_ROWS:
+        key_list = keys.tolist()
+        names = {k: mac_to_str(k.to_bytes(8, "little")[:6]) for k in set(key_list)}
+        return np.array([names[k] for k in key_list], dtype=object)
+    unique_macs, mac_index = np.unique(keys, return_inverse=True)
+    return np.array([mac_to_str(int(m).to_bytes(8, "little")[:6]) for m in unique_macs], dtype=object)[mac_index]
 
 
 def _mac_keys(macs: np.ndarray) -> np.ndarray:

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 
 from wiros.csi.frames import Frame
 from wiros.csi.macfilter import MacFilter
-from wiros.csi.nexmon import Datagram
 from wiros.csi.source import UdpSource
 
 
@@ -39,7 +38,7 @@ class CsiReceiver:
     def __init__(self, source: UdpSource, mac_filter: MacFilter | str = "", rate_window_s: float = 2.0) -> None:
         self.source = source
         self._filter = mac_filter if isinstance(mac_filter, MacFilter) else MacFilter.parse(mac_filter)
-        self.source.accept = self._accept
+        self.source.accept_mac = self._accept_mac
         self.rate_window_s = float(rate_window_s)
         self._lock = threading.Lock()
         self._frames_emitted = 0
@@ -63,8 +62,8 @@ class CsiReceiver:
         with self._lock:
             self._control, self._bw = int(control_channel), int(bw_mhz)
 
-    def _accept(self, d: Datagram) -> bool:
-        return self._filter.matches(d.mac)
+    def _accept_mac(self, mac: str) -> bool:
+        return self._filter.matches(mac)
 
     def poll(self, timeout_s: float = 0.1) -> list[Frame]:
         """Wait up to ``timeout_s``; returns the frames that passed the filter."""

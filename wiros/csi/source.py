@@ -6,19 +6,19 @@ completed or timed out, so the last frame of a burst is emitted after ``frame_ti
 
 Only datagrams whose source address is one of the configured router addresses are decoded; others are dropped and
 counted as ``foreign_source``. Decode errors are counted by their ``reason``; nothing raised by bad input leaves
-:meth:`read`. When one wake-up drains a backlog of at least ``BATCH_MIN`` datagrams they are decoded together by
-:func:`~wiros.csi.nexmon_batch.decode_batch` (same validation and drop reasons, ~2-5x less CPU per datagram), so a
-loaded node spends less per datagram exactly when it matters. A frame's stamp is the kernel receive time
-(``SO_TIMESTAMPNS``) of its first datagram.
+:meth:`read`. The datagrams are read into preallocated slots (:mod:`wiros.csi.udp_slots`). When one wake-up drains a
+backlog of at least ``BATCH_MIN`` datagrams they are decoded together by :func:`~wiros.csi.nexmon_batch.decode_batch`
+(same validation and drop reasons), MAC-filtered once per distinct transmitter and assembled by
+:meth:`~wiros.csi.frames.FrameAssembler.push_batch` (the same frames as datagram by datagram), so a loaded node
+spends less per datagram exactly when it matters. A frame's stamp is the kernel receive time (``SO_TIMESTAMPNS``) of
+its first datagram.
 """
 
 from __future__ import annotations
 
-import errno
 import os
 import select
 import socket
-import struct
 import time
 from collections import Counter
 from typing import Callable, Iterable
@@ -28,13 +28,11 @@ import numpy as np
 from wiros.csi.errors import DecodeError
 from wiros.csi.frames import Frame, FrameAssembler
 from wiros.csi.nexmon import NEXMON_UDP_PORT, Datagram, decode_datagram
-from wiros.csi.nexmon_batch import decode_batch
+from wiros.csi.nexmon_batch import DatagramBatch, decode_batch
+from wiros.csi.udp_slots import SO_TIMESTAMPNS, Received, ReceiveSlots
 from wiros.errors import ParameterError
 
 DEFAULT_RCVBUF_BYTES = 4 * 1024 * 1024
-_RECV_BYTES = 4096                     # > the largest valid payload (1042 B), so oversized datagrams are detected
-_TIMESPEC = struct.Struct("@qq")
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 BATCH_MIN = 16                         # below this the per-datagram decoder is cheaper than the batch set-up
 
 
@@ -69,7 +67,9 @@ class UdpSource:
     """A UDP socket that turns router datagrams into frames (see module docstring).
 
     ``allowed_sources``: router host names or IPv4 addresses; datagrams from any other address are dropped.
-    ``accept``: optional predicate on decoded datagrams (the receiver's MAC filter); rejects count as ``mac_filter``.
+    ``accept_mac``: optional predicate on the transmitter MAC (the receiver's MAC filter), asked once per distinct
+    MAC of a batch; ``accept``: optional predicate on decoded datagrams (asked per datagram). Rejects of either
+    count as ``mac_filter``.
     ``max_batch``: most datagrams handled per :meth:`read` call, which bounds the time one call takes.
     ``stamp``: maps a datagram's receive time (the kernel's, wall clock) to its frame stamp, s (default: the wall
     time itself). A node on a simulated clock passes that clock's mapping.
@@ -80,6 +80,7 @@ class UdpSource:
                  frame_timeout_s: float = 0.05, rx_id: str = "", chip: str | None = None,
                  expected_chains: Iterable[tuple[int, int]] | None = None, max_batch: int = 2048,
                  accept: Callable[[Datagram], bool] | None = None,
+                 accept_mac: Callable[[str], bool] | None = None,
                  stamp: Callable[[float], float] | None = None) -> None:
         if not 0 <= int(port) <= 65535:
             raise ParameterError(f"UDP port {port} out of range 0..65535")
@@ -91,6 +92,7 @@ class UdpSource:
         self.chip = chip
         self.max_batch = int(max_batch)
         self.accept = accept
+        self.accept_mac = accept_mac
         self.stamp = stamp
         self.assembler = FrameAssembler(expected_chains, timeout_s=frame_timeout_s, rx_id=rx_id)
         self.datagrams_received = 0        # every datagram read from the socket
@@ -101,10 +103,9 @@ class UdpSource:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(rcvbuf_bytes))
             try:
-                self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                self._timestamps = True
+                self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
             except OSError:
-                self._timestamps = False
+                pass                       # the datagrams are then stamped with time.time() at their read
             self._sock.bind((resolve_ipv4(bind_address), int(port)))
         except OSError as exc:
             self._sock.close()
@@ -112,6 +113,7 @@ class UdpSource:
         self._sock.setblocking(False)
         # Linux doubles the requested size for bookkeeping and caps it at net.core.rmem_max.
         self.rcvbuf_bytes = self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        self._slots = ReceiveSlots(self.max_batch)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -121,31 +123,8 @@ class UdpSource:
     def kernel_drops(self) -> int | None:
         return kernel_drops(self._sock)
 
-    def _recv_one(self) -> tuple[bytes, str, float] | None:
-        try:
-            if self._timestamps:
-                data, anc, flags, addr = self._sock.recvmsg(_RECV_BYTES, socket.CMSG_SPACE(_TIMESPEC.size))
-            else:
-                data, addr = self._sock.recvfrom(_RECV_BYTES)
-                anc, flags = [], 0
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError as exc:
-            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
-                return None
-            if exc.errno == errno.ECONNREFUSED:  # ICMP error queued on the socket: not a datagram
-                return None
-            raise
-        t = time.time()
-        for level, kind, blob in anc:
-            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(blob) >= _TIMESPEC.size:
-                sec, nsec = _TIMESPEC.unpack_from(blob)
-                t = sec + nsec * 1e-9
-        if flags & socket.MSG_TRUNC:
-            data = data + b"\0"  # keep it longer than any valid payload so it counts as oversized
-        return data, addr[0], (t if self.stamp is None else self.stamp(t))
-
     def _handle(self, data: bytes, src: str, t: float) -> list[Frame]:
+        """One datagram: source filter, decode, MAC filter, assembly (the path of small wake-ups)."""
         self.datagrams_received += 1
         if src not in self.allowed:
             self.drops["foreign_source"] += 1
@@ -158,33 +137,76 @@ class UdpSource:
         except Exception:  # noqa: BLE001 - a decoder bug must not stop reception; it is still counted
             self.drops["decode_exception"] += 1
             return []
-        return self._admit(d)
-
-    def _admit(self, d: Datagram) -> list[Frame]:
-        if self.accept is not None and not self.accept(d):
+        if not self._accepted(d):
             self.drops["mac_filter"] += 1
             return []
         self.datagrams_decoded += 1
         return self.assembler.push(d)
 
+    def _accepted(self, d: Datagram) -> bool:
+        return (self.accept_mac is None or self.accept_mac(d.mac)) and (self.accept is None or self.accept(d))
+
     def _handle_batch(self, items: list[tuple[bytes, str, float]]) -> list[Frame]:
-        """:meth:`_handle` for many datagrams at once, with the same counts and the same frames."""
-        ours = [item for item in items if item[1] in self.allowed]
-        if len(ours) < len(items):
-            self.datagrams_received += len(items) - len(ours)
-            self.drops["foreign_source"] += len(items) - len(ours)
+        """:meth:`_handle` for many ``(payload, source, time)`` at once, with the same counts and the same frames."""
+        return self._handle_records([p for p, _, _ in items], np.array([t for _, _, t in items], dtype=float),
+                                    [s for _, s, _ in items])
+
+    def _handle_received(self, received: Received) -> list[Frame]:
+        """:meth:`_handle` for one drain of the receive slots."""
+        return self._handle_records(received, received.t, received.src)
+
+    def _handle_records(self, records: "list[bytes] | Received", t: np.ndarray, src: list[str]) -> list[Frame]:
+        """Source filter, batch decode, MAC filter and assembly of payloads ``records`` (received at ``t`` from
+        ``src``)."""
+        n = len(src)
+        foreign = [i for i, s in enumerate(src) if s not in self.allowed]
+        if foreign:
+            self.datagrams_received += len(foreign)
+            self.drops["foreign_source"] += len(foreign)
+            keep = np.ones(n, dtype=bool)
+            keep[foreign] = False
+            ours = np.flatnonzero(keep)
+            records = records.select(ours) if isinstance(records, Received) else [records[i] for i in ours.tolist()]
+            t, src = t[ours], [src[i] for i in ours.tolist()]
         try:
-            batches, drops = decode_batch([p for p, _, _ in ours], np.array([t for _, _, t in ours]),
-                                          [s for _, s, _ in ours], chip=self.chip)
+            batches, drops = decode_batch(records, t, src, chip=self.chip)
         except Exception:  # noqa: BLE001 - fall back so a batch-decoder bug costs speed, not data
-            return [f for item in ours for f in self._handle(*item)]
-        self.datagrams_received += len(ours)
+            payloads = [records.payload(i) for i in range(len(src))] if isinstance(records, Received) else records
+            return [f for i, p in enumerate(payloads) for f in self._handle(p, src[i], float(t[i]))]
+        self.datagrams_received += len(src)
         for reason, count in drops.items():
             self.drops[reason] += count
-        decoded = [d for batch in batches.values() for d in batch]
-        if len(batches) > 1:  # bandwidths decode separately; restore arrival order (kernel stamps are monotonic)
-            decoded.sort(key=lambda d: d.t)
-        return [f for d in decoded for f in self._admit(d)]
+        return [f for batch, rows in self._arrival_runs(batches) for f in self._admit_rows(batch, rows)]
+
+    @staticmethod
+    def _arrival_runs(batches: dict[int, DatagramBatch]) -> list[tuple[DatagramBatch, np.ndarray]]:
+        """The decoded rows in arrival order as runs of one batch each. Bandwidths decode separately; across them
+        the order is by receive time (kernel stamps are monotonic), ties in decode order (a stable sort)."""
+        if len(batches) <= 1:
+            return [(batch, np.arange(len(batch))) for batch in batches.values()]
+        parts = list(batches.values())
+        which = np.concatenate([np.full(len(b), k) for k, b in enumerate(parts)])
+        row = np.concatenate([np.arange(len(b)) for b in parts])
+        order = np.argsort(np.concatenate([b.t for b in parts]), kind="stable")
+        which, row = which[order], row[order]
+        starts = np.flatnonzero(np.r_[True, which[1:] != which[:-1]])
+        stops = np.r_[starts[1:], which.size]
+        return [(parts[which[a]], row[a:b]) for a, b in zip(starts.tolist(), stops.tolist())]
+
+    def _admit_rows(self, batch: DatagramBatch, rows: np.ndarray) -> list[Frame]:
+        """MAC filter and assembly of ``rows`` of ``batch`` (in that order)."""
+        n = rows.size
+        if self.accept_mac is not None:
+            macs = batch.mac[rows].tolist()
+            verdict = {mac: bool(self.accept_mac(mac)) for mac in set(macs)}
+            if not all(verdict.values()):
+                rows = rows[np.array([verdict[mac] for mac in macs], dtype=bool)]
+        if self.accept is not None:
+            rows = rows[np.array([bool(self.accept(batch.datagram(i))) for i in rows.tolist()], dtype=bool)]
+        if rows.size < n:
+            self.drops["mac_filter"] += n - rows.size
+        self.datagrams_decoded += rows.size
+        return self.assembler.push_batch(batch, rows)
 
     def read(self, timeout_s: float = 0.1) -> list[Frame]:
         """Wait up to ``timeout_s`` for datagrams, handle up to ``max_batch`` of them, return finished frames."""
@@ -197,17 +219,12 @@ class UdpSource:
         except InterruptedError:
             ready = []
         if ready:
-            items = []
-            for _ in range(self.max_batch):
-                item = self._recv_one()
-                if item is None:
-                    break
-                items.append(item)
-            if len(items) >= BATCH_MIN:
-                frames.extend(self._handle_batch(items))
+            received = self._slots.drain(self._sock, self.stamp)
+            if len(received) >= BATCH_MIN:
+                frames.extend(self._handle_received(received))
             else:
-                for item in items:
-                    frames.extend(self._handle(*item))
+                for i in range(len(received)):
+                    frames.extend(self._handle(received.payload(i), received.src[i], float(received.t[i])))
         frames.extend(self.assembler.poll(time.time() if self.stamp is None else self.stamp(time.time())))
         return frames
 
