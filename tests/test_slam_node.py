@@ -30,7 +30,10 @@ def test_slam_node_publishes(tmp_path, ros_processes):  # noqa: F811
 
     from wiros_slam.synthetic import make_run
 
-    run = make_run(0)
+    # the packaged slam_node.yaml is tuned for real bearing errors (issue #15): feed it the real-error model. (On the
+    # heavy-tailed independent errors the packaged defaults ended 3.3 m off here, offline 1.3 m against 0.07 m for
+    # SlamConfig.before_issue15(); on this model offline 1.4 m against 1.9 m; odometry 4.3 m)
+    run = make_run(0, errors="wiros_real")
     aps_file = tmp_path / "aps.yaml"
     aps_file.write_text(yaml.safe_dump({"aps": [
         {"id": a.id, "rx_id": a.rx_id, "mac": a.mac, "array": "rtac86u_ula" if a.array_linear else "square_0019"}
