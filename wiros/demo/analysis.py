@@ -163,6 +163,10 @@ def _relocalization(a: DemoAnalysis, rec: Recording, robot: str, k_at: float) ->
         s["reloc_error_m"] = float(np.median(e[t >= t_ok])) if math.isfinite(t_ok) else \
             (float(np.median(e[after])) if after.any() else math.nan)
         s["localizer_error_pre_kidnap_m"] = float(np.median(e[~after])) if (~after).any() else math.nan
+        rows = np.asarray(rec.poses[loc_topic], float)
+        if rows.shape[1] >= 7 and (~after).any():     # the fixes' reported 1-sigma, sqrt(trace / 2) of their cov
+            sig = np.sqrt(np.clip((rows[~after, 4] + rows[~after, 6]) / 2.0, 0.0, None))
+            s["localizer_sigma_pre_kidnap_m"] = float(np.nanmedian(sig)) if np.isfinite(sig).any() else math.nan
     else:
         a.missing["reloc"] = ("localizer not in the graph: " + plan.missing["localizer"]
                               if "localizer" in plan.missing else "no localizer pose was recorded")

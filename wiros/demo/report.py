@@ -34,6 +34,7 @@ _SUMMARY_LABELS = (
     ("slam_reanchors", "SLAM re-anchors (localizer fixes)"),
     ("reloc_error_m", "re-localization error (m)"), ("reloc_time_s", "re-localization time (s)"),
     ("localizer_error_pre_kidnap_m", "localizer error before the kidnap, median (m)"),
+    ("localizer_sigma_pre_kidnap_m", "localizer 1-sigma reported before the kidnap, median (m)"),
     ("aps_mapped", "APs mapped by SLAM"), ("ap_error_median_m", "AP position error, median (m)"),
     ("ap_sigma_median_m", "AP position 1-sigma reported by SLAM, median (m)"),
     ("channel_switches", "channel switches"), ("frames_published", "CSI frames published"),
