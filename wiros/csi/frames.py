@@ -261,6 +261,7 @@ class FrameAssembler:
         """Copy the CSI of the current batch's rows ``pending.rows`` into the pending frame (fftshifted)."""
         assert self._batch is not None
         rows, pending.rows = pending.rows, []
+        assert rows, "a pending frame of the current batch holds rows"
         frame, batch = pending.frame, self._batch
         first, n = rows[0], len(rows)
         if rows[-1] - first == n - 1 and batch.index[first + n - 1] - batch.index[first] == n - 1:

@@ -21,6 +21,7 @@ from wiros.csi.nexmon import HEADER_BYTES, MAX_PAYLOAD_BYTES, Datagram, chip_nam
 
 if TYPE_CHECKING:
     from wiros.csi.pcap import UdpRecords
+    from wiros.csi.udp_slots import Received
 
 
 @dataclass
@@ -107,7 +108,7 @@ class PackedBatch(_HeaderColumns):
                              self.bw_mhz, self.chip, self.rssi_dbm, self.fc, self.csi())
 
 
-def decode_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = None, src: list[str] | None = None,
+def decode_batch(payloads: "list[bytes] | UdpRecords | Received", t: np.ndarray | None = None, src: list[str] | None = None,
                  *, chip: str | None = None, autoscale: bool = False
                  ) -> tuple[dict[int, DatagramBatch], dict[str, int]]:
     """Decode many payloads at once: a list of ``bytes`` (with optional times and sources) or the
@@ -117,7 +118,7 @@ def decode_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = No
     return {nfft: batch.unpack() for nfft, batch in packed.items()}, drops
 
 
-def validate_batch(payloads: "list[bytes] | UdpRecords", t: np.ndarray | None = None, src: list[str] | None = None,
+def validate_batch(payloads: "list[bytes] | UdpRecords | Received", t: np.ndarray | None = None, src: list[str] | None = None,
                    *, chip: str | None = None, autoscale: bool = False
                    ) -> tuple[dict[int, PackedBatch], dict[str, int]]:
     """:func:`decode_batch` without decoding the CSI: the headers are parsed and validated (same drops), the CSI

@@ -58,7 +58,7 @@ class ReceiveSlots:
 
     def __init__(self, n_slots: int) -> None:
         self.buffer = np.zeros((max(0, int(n_slots)), SLOT_BYTES), dtype=np.uint8)
-        view = memoryview(self.buffer).cast("B")
+        view = self.buffer.reshape(-1).data                # one flat byte view of the slots
         self._targets = [[view[i * SLOT_BYTES:(i + 1) * SLOT_BYTES]] for i in range(self.buffer.shape[0])]
 
     def drain(self, sock: socket.socket, stamp: Callable[[float], float] | None = None) -> Received:
@@ -83,7 +83,7 @@ class ReceiveSlots:
                 raise
             if len(anc) == 1 and anc[0][1] == SO_TIMESTAMPNS and anc[0][0] == socket.SOL_SOCKET \
                     and len(anc[0][2]) == TIMESPEC.size:
-                blob = anc[0][2]         # the usual case, checked inline: this loop runs per datagram
+                blob: bytes | None = anc[0][2]   # the usual case, checked inline: this loop runs per datagram
             else:
                 blob = _timespec(anc)
             if blob is None:
