@@ -17,7 +17,6 @@ seeded from (seed, rx_id, tx MAC) as in ``wiros sim --bearing-errors``; their re
 
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -26,7 +25,7 @@ import numpy as np
 from wiros.bearing.types import Bearing
 from wiros.convention import fold_to_front, local_bearing, wrap_angle, wrap_angle_array
 from wiros.sim.bearing_errors import BearingErrorModel
-from wiros.sim.model_bearings import path_distance_m
+from wiros.sim.model_bearings import link_rng, path_distance_m
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, waypoint_trajectory
 
 from .config import ApSpec
@@ -69,12 +68,6 @@ def bearing_error_rad(rng: np.random.Generator, n: int, core_sigma_rad: float = 
     out = rng.uniform(size=n) < outlier_frac
     err[out] = rng.uniform(-np.pi, np.pi, size=int(out.sum()))
     return err
-
-
-def _link_rng(seed: int, rx_id: str, tx_mac: str) -> np.random.Generator:
-    """The generator of one link's model errors: the recipe of ``wiros sim --bearing-errors``
-    (:func:`wiros.sim.model_bearings.write_model_bearings`)."""
-    return np.random.default_rng([int(seed), 15, zlib.crc32(rx_id.encode()), zlib.crc32(tx_mac.encode())])
 
 
 @lru_cache(maxsize=8)
@@ -128,9 +121,9 @@ def make_run(seed: int = 0, *, loops: float = 1.0, speed_mps: float = 0.5, odom_
             aoa_a = np.asarray(fold_to_front(aoa_a))
         if model is not None:       # (the heavy-tailed draws above keep the next APs' ping times unchanged)
             dist = path_distance_m(t_ping, truth.t, truth.poses[:, :2])
-            aoa_r = model.measure(_link_rng(seed, ROBOT_ID, ap.mac), dist,
+            aoa_r = model.measure(link_rng(seed, ROBOT_ID, ap.mac), dist,
                                   np.array([local_bearing(pi[:2], pi[2], ap.xy_m) for pi in p]), linear=False)
-            aoa_a = model.measure(_link_rng(seed, ap.rx_id, ROBOT_MAC), dist,
+            aoa_a = model.measure(link_rng(seed, ap.rx_id, ROBOT_MAC), dist,
                                   np.asarray(local_bearing(ap.xy_m, ap.yaw_rad, p[:, :2])), linear=ap.array_linear)
         for i in range(n):
             bearings.append(Bearing(t=float(t_ping[i]), rx_id=ROBOT_ID, txmac=ap.mac, chan=chans[j], bw_mhz=80,

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import time
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -70,11 +69,6 @@ class RealErrorReplay:
         return out
 
 
-def _link_rng(seed: int, rx_id: str, tx_mac: str) -> np.random.Generator:
-    # the seeding of wiros.sim.model_bearings (``wiros sim --bearing-errors``): same seed, same link, same draw
-    return np.random.default_rng([int(seed), 15, zlib.crc32(rx_id.encode()), zlib.crc32(tx_mac.encode())])
-
-
 def _inside_2sigma(err_xy: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Per output: is the truth inside the reported 2-sigma ellipse (Mahalanobis² <= 6.18)?"""
     err_xy, cov = np.asarray(err_xy, float).reshape(-1, 2), np.asarray(cov, float).reshape(-1, 2, 2)
@@ -91,7 +85,7 @@ def model_bearings(sim: Any, records: list[tuple], epoch: float, robot: str, mod
     transmitter) is left out."""
     from wiros.bearing.types import Bearing
     from wiros.convention import wrap_angle_array
-    from wiros.sim.model_bearings import path_distance_m
+    from wiros.sim.model_bearings import link_rng, path_distance_m
 
     traj = sim.trajectory(robot)
     sigma = math.radians(model.sigma_deg("robust"))
@@ -108,7 +102,7 @@ def model_bearings(sim: Any, records: list[tuple], epoch: float, robot: str, mod
         except Exception:  # noqa: BLE001 - a transmitter not in the scene: no truth to draw from
             continue
         dist = path_distance_m(t_sim, traj.t, traj.poses[:, :2])
-        meas = model.measure(_link_rng(seed, rx, tx), np.maximum.accumulate(dist), true, linear)
+        meas = model.measure(link_rng(seed, rx, tx), np.maximum.accumulate(dist), true, linear)
         err = np.abs(wrap_angle_array(meas - true))
         if linear:      # a linear array reports the front half-plane: score against the nearer twin
             err = np.minimum(err, np.abs(wrap_angle_array(math.pi - meas - true)))

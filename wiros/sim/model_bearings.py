@@ -16,8 +16,10 @@ from wiros.sim.bearing_errors import BearingErrorModel
 NOMINAL_SPEED_MPS = 0.236    # the recording's mean robot speed; distance proxy for links with no moving radio
 
 
-def _link_seed(seed: int, rx_id: str, tx_mac: str) -> list[int]:
-    return [int(seed), 15, zlib.crc32(rx_id.encode()), zlib.crc32(tx_mac.encode())]
+def link_rng(seed: int, rx_id: str, tx_mac: str) -> np.random.Generator:
+    """The generator of one link's model errors: the same (seed, receiver, transmitter) gives the same draw
+    wherever the model is replayed (``wiros sim --bearing-errors``, the demo report, the synthetic app runs)."""
+    return np.random.default_rng([int(seed), 15, zlib.crc32(rx_id.encode()), zlib.crc32(tx_mac.encode())])
 
 
 def path_distance_m(t_s: np.ndarray, trajectory_t_s: np.ndarray | None = None,
@@ -60,7 +62,7 @@ def write_model_bearings(path: str | Path, truth_rows: Sequence[tuple], *, rx_id
         dist = path_distance_m(t, *(traj or (None, None)))
         order = np.argsort(t, kind="stable")
         m = np.empty(len(idx))
-        m[order] = model.measure(np.random.default_rng(_link_seed(seed, rx_id, mac)), dist[order],
+        m[order] = model.measure(link_rng(seed, rx_id, mac), dist[order],
                                  np.array([truth_rows[k][3] for k in idx], dtype=float)[order], linear)
         meas[idx] = m
     bearings = (Bearing(t=float(row[0]), rx_id=rx_id, txmac=row[1], chan=int(chan), bw_mhz=int(bw_mhz),
@@ -69,4 +71,4 @@ def write_model_bearings(path: str | Path, truth_rows: Sequence[tuple], *, rx_id
     return write_bearings_csv(path, bearings)
 
 
-__all__ = ["NOMINAL_SPEED_MPS", "path_distance_m", "write_model_bearings"]
+__all__ = ["NOMINAL_SPEED_MPS", "link_rng", "path_distance_m", "write_model_bearings"]
