@@ -9,7 +9,10 @@ only those named by --sections).
 Time is CPU time (time.process_time; the 2-core machine is shared), median of 5 passes over the frames. Batched rows
 (``NAME, batched``) time ``BearingEstimator.estimate_batch`` on all the frames at once (what
 ``BearingPipeline.process_batch`` and ``wiros bearings`` do), its passes interleaved with the per-frame passes so that
-both see the same machine load; "batch of 1" is ``estimate_batch`` called per frame (the live-latency case).
+both see the same machine load; "batch of 1" is ``estimate_batch`` called per frame (the live-latency case). The
+batch section also times the whole pipeline from decoded frames (gating, preprocessing, windows, estimate, Bearing):
+``BearingPipeline.process`` per frame against ``process_batch`` on all of them. The bench runs with single-threaded
+BLAS (as the CLI and the nodes do) and :func:`wiros.bearing.heap.retain_freed_memory` (which they should call too).
 Scenes: A = seed 2 with a 4-antenna RT-AC86U beacon (4 transmit streams), B = seed 7 with a single-antenna beacon;
 both are tests/test_bearing_kit.calibration_scene (12 m room, reflection -0.3, robot within 4 m, random drive).
 std(err/σ) is over all frames; "|θ|<75°" excludes the ULA's end-fire, where σ is (rightly) huge because of the
@@ -33,8 +36,10 @@ import numpy as np  # noqa: E402
 
 from test_bearing_kit import calibration_scene, robot_frames  # noqa: E402
 from wiros.arrays import rtac86u_ula  # noqa: E402
-from wiros.bearing import ALGORITHMS, BearingEstimator, calibrate_wireless, make_estimator, preprocess  # noqa: E402
+from wiros.bearing import (ALGORITHMS, BearingEstimator, BearingPipeline, CalibrationStore,  # noqa: E402
+                           calibrate_wireless, make_estimator, preprocess)
 from wiros.bearing.blas import limit_blas_threads  # noqa: E402
+from wiros.bearing.heap import retain_freed_memory  # noqa: E402
 from wiros.bearing.pipeline import DEFAULT_ALGORITHM  # noqa: E402
 from wiros.convention import fold_to_front, wrap_angle  # noqa: E402
 
@@ -46,13 +51,14 @@ BATCH_SECTION = "## Batched bearing estimation (#16 item 1)"
 
 
 def scene_frames(seed: int, tx_array: str, n: int):
+    """(prepared frames, true AoA, the decoded frames, their calibration store) of a calibration scene."""
     array = rtac86u_ula()
     sim = calibration_scene(seed=seed, tx_array=tx_array)
     cal_frames, cal_truth = robot_frames(sim, 0.0, 15.0)
     cal, _ = calibrate_wireless([preprocess(f) for f in cal_frames], cal_truth, array, "127.0.0.2")
     frames, truth = robot_frames(sim, 50.0, 120.0)
     frames, truth = frames[:n], truth[:n]
-    return [preprocess(f, cal) for f in frames], fold_to_front(truth)
+    return [preprocess(f, cal) for f in frames], fold_to_front(truth), frames, CalibrationStore([cal])
 
 
 def _stats(out, truth) -> dict:
@@ -85,10 +91,59 @@ def measure(name: str, prepared, truth) -> tuple[dict, dict]:
         single.append((time.process_time() - t0) / len(prepared) * 1e3)
     d_aoa = max(abs(float(wrap_angle(a.aoa_rad - b.aoa_rad))) for a, b in zip(out, out_b))
     d_sigma = max(abs(b.sigma_aoa_rad / a.sigma_aoa_rad - 1.0) for a, b in zip(out, out_b))
-    a = {"ms": float(np.median(per_frame)), **_stats(out, truth)}
-    b = {"ms": float(np.median(batched)), "ms_single": float(np.median(single)), "d_aoa_deg": np.rad2deg(d_aoa),
+    a = {"ms": float(np.median(per_frame)), "ms_min": float(np.min(per_frame)), **_stats(out, truth)}
+    b = {"ms": float(np.median(batched)), "ms_min": float(np.min(batched)), "ms_single": float(np.median(single)),
+         "d_aoa_deg": np.rad2deg(d_aoa),
          "d_sigma": d_sigma, **_stats(out_b, truth)}
     return a, b
+
+
+def measure_pipeline(name: str, frames, store) -> dict:
+    """CPU ms per frame of the whole pipeline, window 1: ``process`` per frame, ``process_batch`` on all frames (the
+    passes alternate) and ``process_batch`` of one frame at a time."""
+    def run(batched: bool, one: bool = False) -> float:
+        pipe = BearingPipeline(rtac86u_ula(), name, store, window=1)
+        t0 = time.process_time()
+        if not batched:
+            for f in frames:
+                pipe.process(f)
+        elif one:
+            for f in frames:
+                pipe.process_batch([f])
+        else:
+            pipe.process_batch(frames)
+        return (time.process_time() - t0) / len(frames) * 1e3
+    run(True)
+    per_frame, batched = [], []
+    for _ in range(5):
+        per_frame.append(run(False))
+        batched.append(run(True))
+    single = [run(True, one=True) for _ in range(3)]
+    return {"ms": float(np.median(per_frame)), "ms_min": float(np.min(per_frame)), "ms_batch": float(np.median(batched)),
+            "ms_batch_min": float(np.min(batched)), "ms_one": float(np.median(single))}
+
+
+def reference_ms() -> float:
+    """CPU ms of a fixed numpy workload (GEMMs and element-wise passes, fastest of 5): how fast the shared machine
+    was, to compare runs."""
+    rng = np.random.default_rng(0)
+    a, b = rng.standard_normal((256, 256)), rng.standard_normal(200_000)
+    c, t = np.empty_like(a), np.empty_like(b)           # no allocations: the machine's speed, not malloc's
+    times = []
+    for _ in range(5):
+        t0 = time.process_time()
+        for _ in range(20):
+            np.matmul(a, a, out=c)
+            np.multiply(b, b, out=t)
+            t += 1.0
+            np.sqrt(t, out=t)
+        times.append(time.process_time() - t0)
+    return min(times) * 1e3
+
+
+def _ms(m: dict, key: str = "ms") -> str:
+    """``median (fastest)`` of the passes of a measurement."""
+    return f"{m[key]:.3f} ({m[key + '_min']:.3f})"
 
 
 def _row(name: str, a: dict, b: dict, original="–", target="–") -> str:
@@ -117,7 +172,9 @@ def main() -> None:
                     help="RESULTS.md sections to replace: estimators, batch (comma-separated)")
     args = ap.parse_args()
     limit_blas_threads(1)
+    retain_freed_memory()
     load_before = os.getloadavg()[0]
+    ref_before = reference_ms()
     scenes = {"A": scene_frames(2, "rtac86u_ula", args.frames), "B": scene_frames(7, "single", args.frames)}
     command = "`OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_bearing.py`"
     lines = [SECTION, "",
@@ -131,10 +188,10 @@ def main() -> None:
              "| algorithm | ms/packet A | original WiROS ms | target ms | median err A / B (deg) | p90 err A / B (deg) "
              "| std(err/σ) A / B | std(err/σ), abs(θ)<75°, A / B |",
              "|---|---|---|---|---|---|---|---|"]
-    batch_rows = []
+    batch_rows, pipeline_rows = [], []
     for name in ALGORITHMS:
-        a, a_b = measure(name, *scenes["A"])
-        b, b_b = measure(name, *scenes["B"])
+        a, a_b = measure(name, *scenes["A"][:2])
+        b, b_b = measure(name, *scenes["B"][:2])
         lines.append(_row(name, a, b, ORIGINAL_MS.get(name, "–"), TARGET_MS.get(name, "–")))
         print(lines[-1], flush=True)
         lines.append(_row(f"{name}, batched", a_b, b_b, "–", BATCH_TARGET_MS.get(name, "–")))
@@ -142,10 +199,16 @@ def main() -> None:
         vectorised = type(make_estimator(name, rtac86u_ula())).estimate_windows is not \
             BearingEstimator.estimate_windows
         batch_rows.append(
-            f"| {name} | {'yes' if vectorised else 'no (loop)'} | {a['ms']:.3f} | {a_b['ms']:.3f} | "
-            f"{a['ms'] / a_b['ms']:.1f}x | {b['ms']:.3f} | {b_b['ms']:.3f} | {b['ms'] / b_b['ms']:.1f}x | "
+            f"| {name} | {'yes' if vectorised else 'no (loop)'} | {_ms(a)} | {_ms(a_b)} | "
+            f"{a['ms'] / a_b['ms']:.1f}x | {_ms(b)} | {_ms(b_b)} | {b['ms'] / b_b['ms']:.1f}x | "
             f"{BATCH_TARGET_MS.get(name, '–')} | {a_b['ms_single']:.2f} / {b_b['ms_single']:.2f} | "
             f"{max(a_b['d_aoa_deg'], b_b['d_aoa_deg']):.1e} | {max(a_b['d_sigma'], b_b['d_sigma']):.1e} |")
+        if vectorised:
+            pa, pb = measure_pipeline(name, *scenes["A"][2:]), measure_pipeline(name, *scenes["B"][2:])
+            pipeline_rows.append(
+                f"| {name} | {_ms(pa)} | {_ms(pa, 'ms_batch')} | {pa['ms'] / pa['ms_batch']:.1f}x | {_ms(pb)} | "
+                f"{_ms(pb, 'ms_batch')} | {pb['ms'] / pb['ms_batch']:.1f}x | {pa['ms_one']:.2f} / {pb['ms_one']:.2f} |")
+            print(pipeline_rows[-1], flush=True)
     lines += ["", "σ model (wiros/bearing/algorithms/sigma.py `calibrated_sigma`): σ² = CRB(SNR, streams x frames, all "
               "subcarriers) + (κ·w)²·ε + floor² + Δθ²·P(competing peak wins); SNR from second differences across "
               "subcarriers (multipath-free), w = peak width from the log-power curvature, ε = energy the chosen path "
@@ -157,27 +220,53 @@ def main() -> None:
     batch = [BATCH_SECTION, "",
              f"`BearingPipeline.process_batch` / `BearingEstimator.estimate_batch` against the per-frame path on the "
              f"same frames in the same run (80 MHz 4x4, scenes A and B of the section above, {args.frames} frames "
-             "each, window 1, CPU ms per frame, median of 5 alternating passes, single-threaded BLAS). \"batch of 1\": "
+             "each, window 1, CPU ms per frame, median of 5 alternating passes and in brackets the fastest of them: "
+             "on the shared cores other work only ever adds time, so the fastest pass is the least disturbed one; "
+             "single-threaded BLAS). \"batch of 1\": "
              "`estimate_batch` called with one frame at a time (live latency; the issue's bound is 2 ms). ΔAoA / Δσ: "
              "the largest difference between the two paths over both scenes (the issue's bound: 0.01° and 1%; "
              "tests/test_bearing_batch.py checks them, and equal drops, over three scenes, two array geometries and "
              "windows 1 and 5).",
              f"Command: {command} (writes this section and the one above; `--sections batch` only this one). "
              f"Machine load (1-min load average, {os.cpu_count()} cores) at the start / end of the run: "
-             f"{load_before:.1f} / {os.getloadavg()[0]:.1f}; compare the per-frame columns with the section above "
-             "to see how much slower the shared machine was than when that was measured.", "",
+             f"{load_before:.1f} / {os.getloadavg()[0]:.1f}; a fixed reference workload (`reference_ms`) took "
+             f"{ref_before:.1f} / {reference_ms():.1f} ms; compare the per-frame columns with the section above to "
+             "see how much slower the shared machine was than when that was measured.", "",
              "| algorithm | vectorised | per-frame A | batched A | ratio A | per-frame B | batched B | ratio B | "
              "target batched | batch of 1, A / B | max ΔAoA (deg) | max Δσ/σ |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|", *batch_rows, "",
-             "How (wiros/bearing/algorithms/batch.py): windows with the same receive chains, channel and CSI shapes are "
-             "estimated together, in chunks of 32 frames. The delay matched filter uses the subcarriers' symmetry "
-             "about DC (two real GEMMs on half the subcarriers), the angle scan the Hermitian form a(θ)ᴴQa(θ) over the "
-             "array's distinct antenna offsets (one real GEMM with 7 columns for the 4-antenna ULA). The range bin of "
-             "the direct path is chosen on a float32 screening scan; any choice closer than 1e-4 of the peak to going "
-             "otherwise is redone in float64, and everything after the choice (θ cut, refinement, sigma) is float64, "
-             "so the results equal the per-frame path to ~1e-9°. The SNR's second differences are expanded into "
-             "lag-0/1/2 correlations, covariances and Grams are real products of the CSI's float view, and rx_svd's "
-             "single-stream case takes the rank-one principal vector h/|h| directly instead of 234 eigh calls.", ""]
+             "Whole pipeline from decoded frames (`BearingPipeline.process` per frame against `process_batch` on all "
+             f"{args.frames} frames of a scene; gating, preprocessing, calibration, windows, estimate, sigma floor, "
+             "Bearing objects; window 1; CPU ms per frame, median (fastest) of 5 alternating passes). "
+             "\"process_batch of 1\": "
+             "one frame per call (a node with one queued frame).", "",
+             "| algorithm | process A | process_batch A | ratio A | process B | process_batch B | ratio B | "
+             "process_batch of 1, A / B |",
+             "|---|---|---|---|---|---|---|---|", *pipeline_rows, "",
+             "How. Preprocessing (wiros/bearing/preprocess_batch.py): frames that share bandwidth, CSI shape and "
+             "validity mask are stacked; the finite/zero checks are one sum of squares per chain (frames it does not "
+             "settle, and every bad frame, take the per-frame path, which raises their exact errors); rotation only "
+             "touches the subcarriers whose factor is not 1; the STO lag is one lag-1 product over the band minus the "
+             "pairs across gaps; the ramp is 32 complex exponentials per frame (exp(jα(k0+16q))·exp(jαr)); ramp and "
+             "calibration are one multiplication per frame, which also gives each frame its own array. Estimation "
+             "(wiros/bearing/algorithms/batch.py, batch_plans.py, sigma_batch.py): windows with the same receive chains, channel and "
+             "CSI shapes are estimated together, in chunks of ~6 MB of CSI (about 100 frames). The delay matched filter uses the "
+             "subcarriers' symmetry about DC (two real GEMMs on half the subcarriers) with the frames on the output's "
+             "row axis; for the float32 screening scan each real delay kernel is a rank-23 product (its numerical "
+             "rank at 80 MHz over 80 m, singular values below 1e-7 of the largest dropped). The angle scan is the Hermitian form a(θ)ᴴQa(θ) over "
+             "the array's distinct antenna offsets (7 coefficients for the 4-antenna ULA, summed over views after "
+             "one reordering of the antennas along the array), evaluated in blocks of 2048 cells so that its output "
+             "stays in cache. The range bin of the direct path is chosen on the float32 screen; any choice closer "
+             "than 1e-4 of the peak to going otherwise is redone in float64, and everything after the choice (θ cut, "
+             "refinement, sigma, once per group) is float64, so the results equal the per-frame path to ~1e-9°. The "
+             "SNR is three long dot products per frame (power, lag-1, lag-2 over the band) minus the centres next "
+             "to gaps; aoa_only stacks the CSI with the receive chains innermost so its covariance is a 8x8 Gram per "
+             "frame. The bench keeps freed heap memory for reuse (wiros/bearing/heap.py `retain_freed_memory`; a "
+             "process that runs the batched path should call it at start-up, as it calls limit_blas_threads): "
+             "without it every chunk's temporaries were fresh pages, 17-30 page faults per frame at ~4 µs each on "
+             "this VM (measured with getrusage), a third of `process_batch`.",
+             "Noise: the two cores are shared (and process_time on them varies up to 2x with what runs beside it); "
+             "the rows above are one run, see the load figures.", ""]
     batch_text = "\n".join(batch) + "\n"
     print(text)
     print(batch_text)

@@ -19,10 +19,13 @@ captures; 40 MHz: fitted by bench/bench_sigma_floor.py on simulated scenes with 
 Every rejected frame is counted in ``drops`` by reason; nothing non-finite is ever returned.
 
 Batches: :meth:`BearingPipeline.process_batch` takes many frames at once (a node's queue, a whole capture in
-``wiros bearings``) and gives the same results as :meth:`~BearingPipeline.process` frame by frame; the gating,
-preprocessing and windows still run per frame, the estimates are vectorised over frames
-(:meth:`~wiros.bearing.algorithms.base.BearingEstimator.estimate_batch`, bench/RESULTS.md "Batched bearing
-estimation").
+``wiros bearings``) and gives the same results as :meth:`~BearingPipeline.process` frame by frame. Preprocessing
+(:func:`~wiros.bearing.preprocess_batch.preprocess_batch`) and the estimates
+(:meth:`~wiros.bearing.algorithms.base.BearingEstimator.estimate_batch`) are vectorised over frames; the gating,
+calibration monitor, per-transmitter windows and Bearing objects still come frame by frame, in order
+(bench/RESULTS.md "Batched bearing estimation"). The batched steps allocate a few MB per chunk: a process that runs
+them continuously should call :func:`wiros.bearing.heap.retain_freed_memory` at start-up (as it calls
+:func:`wiros.bearing.blas.limit_blas_threads`), or every chunk pays its page faults again.
 
 Chains and the array: only the CSI chains the array lists are used (``ArrayGeometry.chains``). A frame whose
 received chains do not fit the array is reported once per (receiver, chain set) in ``warnings``: extra chains are
@@ -31,6 +34,7 @@ ignored; fewer than two usable chains is an ``array_mismatch`` drop.
 
 from __future__ import annotations
 
+import math
 from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass
 from typing import Sequence
@@ -40,9 +44,10 @@ import numpy as np
 from wiros.arrays import ArrayGeometry
 from wiros.bearing.algorithms import estimate_aod, make_estimator
 from wiros.bearing.algorithms.base import Estimate, Grid
-from wiros.bearing.calibration import CalibrationStore
+from wiros.bearing.calibration import Calibration, CalibrationStore
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared, preprocess
+from wiros.bearing.preprocess_batch import preprocess_batch
 from wiros.bearing.types import Bearing, Drop
 from wiros.csi.frames import Frame
 
@@ -114,9 +119,12 @@ class BearingPipeline:
         self.warnings: list[str] = []      # one line per distinct chain/array mismatch (bounded)
         self._rx_allowed = array.usable_chains(max(4, array.n_chain_slots))
         self._chain_sets_seen: set[tuple[str, tuple[int, ...]]] = set()
+        self._chains_checked: set[tuple] = set()        # (rx_id, valid mask) already through _check_chains
+        self._floor_by_bw: dict[int, float] = {}          # multipath_floor_rad, per bandwidth
         self.n_in = 0
         self.n_out = 0
         self._state: OrderedDict[tuple[str, str], _TxState] = OrderedDict()
+        self._oldest_t = math.inf        # a lower bound of every window's last_t: no expiry scan within ttl_s of it
 
     @property
     def missing_calibrations(self) -> set:
@@ -128,7 +136,13 @@ class BearingPipeline:
 
     def _check_chains(self, rx_id: str, frame: Frame) -> None:
         """Warn once per (receiver, received chain set) that does not fit the array's chains."""
-        received = tuple(int(c) for c in np.flatnonzero(np.asarray(frame.valid, bool).any(axis=1)))
+        valid = np.asarray(frame.valid, bool)
+        memo = (rx_id, valid.shape, valid.tobytes())
+        if memo in self._chains_checked:             # same outcome as last time: nothing to add
+            return
+        received = tuple(int(c) for c in np.flatnonzero(valid.any(axis=1)))
+        if len(self._chains_checked) < 256:
+            self._chains_checked.add(memo)
         key = (rx_id, received)
         if key in self._chain_sets_seen or len(self._chain_sets_seen) > 64:
             return
@@ -143,8 +157,11 @@ class BearingPipeline:
                              f"array {self.array.name!r} (chains {list(self.array.chains)}); {what}")
 
     def _expire(self, now: float) -> None:
+        if not now - self._oldest_t > self.ttl_s:      # no window can be older than ttl_s (also for NaN times)
+            return
         for key in [k for k, s in self._state.items() if now - s.last_t > self.ttl_s]:
             del self._state[key]
+        self._oldest_t = min((s.last_t for s in self._state.values() if s.last_t == s.last_t), default=math.inf)
 
     def _window_for(self, key: tuple[str, str], p: Prepared) -> list[Prepared]:
         state = self._state.pop(key, None)
@@ -154,6 +171,8 @@ class BearingPipeline:
             state.frames.clear()                                       # time went backwards (new recording)
         state.frames.append(p)
         state.last_t = p.t
+        if p.t < self._oldest_t:
+            self._oldest_t = p.t
         while state.frames and p.t - state.frames[0].t > self.window_s:
             state.frames.popleft()
         self._state[key] = state
@@ -183,23 +202,46 @@ class BearingPipeline:
         frame out, in input order, equal to calling :meth:`process` on each in turn (up to rounding:
         tests/test_bearing_batch.py checks AoA and relative sigma within 1e-7 and identical drops).
 
-        Gating, preprocessing, calibration monitoring and the per-transmitter windows run frame by frame exactly as
-        in :meth:`process` (so every frame sees the window it would have seen); the estimates of all admitted frames
-        are then computed at once by :meth:`BearingEstimator.estimate_batch`, vectorised over frames by the
-        estimators that implement it. A malformed frame becomes its counted :class:`Drop` without affecting its
-        neighbours. Raises TypeError, before touching any state, when an item is not a
-        :class:`~wiros.csi.frames.Frame`."""
+        The RSSI/calibration gate runs first for every frame, then the preprocessing of all gated frames at once
+        (:func:`~wiros.bearing.preprocess_batch.preprocess_batch`); the calibration monitor and the per-transmitter
+        windows then see the frames one by one, in order, exactly as in :meth:`process` (so every frame sees the
+        window it would have seen); the estimates of all admitted frames are computed at once by
+        :meth:`BearingEstimator.estimate_batch`, vectorised over frames by the estimators that implement it. A
+        malformed frame becomes its counted :class:`Drop` without affecting its neighbours. Raises TypeError,
+        before touching any state, when an item is not a :class:`~wiros.csi.frames.Frame`; any other exception
+        (not bad input: a bug) is raised at its frame, after the frames before it were processed."""
         frames = list(frames)
         for frame in frames:
             if not isinstance(frame, Frame):
                 raise TypeError(f"BearingPipeline.process_batch takes wiros.csi.frames.Frame objects, got "
                                 f"{type(frame).__name__} (simulated frames: wiros.sim.frames.frame_from_sim)")
         with_profile = self.with_profile if with_profile is None else bool(with_profile)
+        gates: list = []
+        for frame in frames:
+            try:
+                gates.append(self._gate(frame))
+            except Exception as exc:        # noqa: BLE001  (raised at its frame below)
+                gates.append(exc)
+        todo = [i for i, g in enumerate(gates) if not isinstance(g, (tuple, Exception))]
+        prepared: list = [None] * len(frames)
+        for i, prep in zip(todo, preprocess_batch([frames[i] for i in todo], [gates[i] for i in todo],
+                                                  rx_allowed=self._rx_allowed)):
+            prepared[i] = prep
         out: list[Bearing | Drop | None] = [None] * len(frames)
         admitted: list[int] = []
         staged: list[tuple[Prepared, list[Prepared]]] = []
         for i, frame in enumerate(frames):
-            res = self._admit(frame)
+            self.n_in += 1
+            self._expire(float(frame.t))
+            gate = gates[i]
+            if isinstance(gate, Exception):
+                raise gate
+            if isinstance(gate, tuple):
+                out[i] = self._drop(frame, *gate)
+                continue
+            rx_id = str(frame.rx_id)
+            self._check_chains(rx_id, frame)
+            res = self._stage(frame, rx_id, prepared[i])
             if isinstance(res, Drop):
                 out[i] = res
             else:
@@ -221,23 +263,40 @@ class BearingPipeline:
         self.n_in += 1
         t = float(frame.t)
         self._expire(t)
-        rssi = frame.rssi_dbm
-        if rssi is not None and np.isfinite(rssi) and rssi < self.rssi_threshold_dbm:
-            return self._drop(frame, "low_rssi", f"RSSI {rssi} dBm below {self.rssi_threshold_dbm:g}")
+        gate = self._gate(frame)
+        if isinstance(gate, tuple):
+            return self._drop(frame, *gate)
         rx_id = str(frame.rx_id)
-        cal = None
-        if self.calibrations is not None:
-            cal = self.calibrations.resolve(rx_id, int(frame.chan), int(frame.bw_mhz))
-            if cal is None and self.require_calibration:
-                return self._drop(frame, "no_calibration", f"no calibration for {(rx_id, frame.chan, frame.bw_mhz)}")
         self._check_chains(rx_id, frame)
+        p: Prepared | BearingError
         try:
-            try:
-                p = preprocess(frame, cal, rx_allowed=self._rx_allowed)
-            except BearingError as exc:
-                if getattr(exc, "reason", "") == "missing_chains" and self._fits_without_mask(frame):
-                    exc.reason = "array_mismatch"
-                raise
+            p = preprocess(frame, gate, rx_allowed=self._rx_allowed)
+        except BearingError as exc:
+            p = exc
+        return self._stage(frame, rx_id, p)
+
+    def _gate(self, frame: Frame) -> tuple[str, str] | Calibration | None:
+        """RSSI and calibration gate of a frame: its drop (reason, message), or its calibration (None: none)."""
+        rssi = frame.rssi_dbm
+        if rssi is not None and math.isfinite(rssi) and rssi < self.rssi_threshold_dbm:
+            return "low_rssi", f"RSSI {rssi} dBm below {self.rssi_threshold_dbm:g}"
+        if self.calibrations is None:
+            return None
+        rx_id = str(frame.rx_id)
+        cal = self.calibrations.resolve(rx_id, int(frame.chan), int(frame.bw_mhz))
+        if cal is None and self.require_calibration:
+            return "no_calibration", f"no calibration for {(rx_id, frame.chan, frame.bw_mhz)}"
+        return cal
+
+    def _stage(self, frame: Frame, rx_id: str,
+               p: Prepared | Exception) -> Drop | tuple[Prepared, list[Prepared]]:
+        """A preprocessed frame (or its preprocessing error) into the monitor and its transmitter's window."""
+        try:
+            if isinstance(p, Exception):
+                if isinstance(p, BearingError) and getattr(p, "reason", "") == "missing_chains" \
+                        and self._fits_without_mask(frame):
+                    p.reason = "array_mismatch"
+                raise p
             if self.monitor is not None and p.calibrated:
                 key = (rx_id, int(frame.chan), int(frame.bw_mhz))
                 if self.monitor.observe(key, p):
@@ -258,15 +317,20 @@ class BearingPipeline:
                     aod, sigma_aod = out[0], out[1]
         except BearingError as exc:
             return self._drop(frame, getattr(exc, "reason", "error"), str(exc))
-        if not (np.isfinite(est.aoa_rad) and np.isfinite(est.sigma_aoa_rad)):
+        if not (math.isfinite(est.aoa_rad) and math.isfinite(est.sigma_aoa_rad)):
             return self._drop(frame, "nonfinite_estimate", "the estimator returned a non-finite angle or sigma")
         self.n_out += 1
         sigma = float(est.sigma_aoa_rad)
         if self.multipath_floor:
-            floor = multipath_floor_rad(int(frame.bw_mhz)) if self.sigma_floor_rad is None else self.sigma_floor_rad
+            floor = self.sigma_floor_rad
+            if floor is None:
+                bw = int(frame.bw_mhz)
+                floor = self._floor_by_bw.get(bw)
+                if floor is None:
+                    floor = self._floor_by_bw[bw] = multipath_floor_rad(bw)
             sigma = float(min(np.pi, np.hypot(sigma, floor)))
         rssi_dbm = frame.rssi_dbm
-        rssi = float("nan") if rssi_dbm is None or not np.isfinite(rssi_dbm) else float(rssi_dbm)
+        rssi = float("nan") if rssi_dbm is None or not math.isfinite(rssi_dbm) else float(rssi_dbm)
         return Bearing(float(frame.t), str(frame.rx_id), str(frame.txmac).lower(), int(frame.chan),
                        int(frame.bw_mhz), rssi, float(est.aoa_rad), aod, sigma, sigma_aod, self.algorithm,
                        p.calibrated, int(frame.seq), est.profile)

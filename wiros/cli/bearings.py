@@ -46,8 +46,10 @@ def run(args: argparse.Namespace) -> int:
     from wiros.errors import WirosError
 
     from wiros.bearing.blas import limit_blas_threads
+    from wiros.bearing.heap import retain_freed_memory
 
     limit_blas_threads(1)                       # small matrices: BLAS threads only contend (see wiros.bearing.blas)
+    retain_freed_memory()                       # batch temporaries reuse the heap (see wiros.bearing.heap)
     array = load_array(args.array)
     store = CalibrationStore.from_paths(args.calibration) if args.calibration else None
     pipe = BearingPipeline(array, args.algo, store, rssi_threshold_dbm=args.rssi_threshold, window=args.window,

@@ -40,6 +40,7 @@ from sensor_msgs.msg import Image
 from visualization_msgs.msg import Marker
 
 from wiros.bearing.blas import limit_blas_threads
+from wiros.bearing.heap import retain_freed_memory
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import preprocess
 from wiros.bearing.render import render_mag_phase, render_profile
@@ -263,6 +264,7 @@ class BearingNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``bearing_node``; returns the exit status (2 for invalid parameters)."""
     limit_blas_threads(1)
+    retain_freed_memory()
     return run_node(BearingNode, NODE_NAME, args, doc=__doc__, config=config_path("bearing_node.yaml"))
 
 

@@ -39,6 +39,7 @@ from rf_msgs.msg import AccessPoints, ChannelSwitch, CsiStatus, Rssi, Wifi
 from rf_msgs.srv import ConfigureCSI
 
 from wiros.bearing.blas import limit_blas_threads
+from wiros.bearing.heap import retain_freed_memory
 from wiros.csi.capture_control import Capture, CaptureControl
 from wiros.csi.frames import Frame
 from wiros.csi.node_config import PARAMETERS as CSI_PARAMETERS
@@ -109,6 +110,7 @@ class CsiNode(Node):
         self.bearings: InProcessBearings | None = None
         if bearing_cfg is not None:
             limit_blas_threads(1)     # as bearing_node: small products, threads only contend on a loaded machine
+            retain_freed_memory()     # batched temporaries reuse the heap instead of page-faulting (wiros.bearing.heap)
             self.bearings = InProcessBearings(self, bearing_cfg, now_s=self._now_s, log=self.get_logger(),
                                               batch_s=c.bearings_batch_s)
         self._service_group = MutuallyExclusiveCallbackGroup()

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 from wiros.bearing.algorithms.base import BearingEstimator, Estimate, register
-from wiros.bearing.algorithms.batch import (AnglePlan, calibrated_sigma_batch, chunks, csi_power_and_snr,
-                                            group_indices, refine_peak_batch)
+from wiros.bearing.algorithms.batch import AnglePlan, chunk_frames, chunks, group_indices, refine_peak_batch
 from wiros.bearing.algorithms.sigma import SigmaParams, estimate_snr
+from wiros.bearing.algorithms.sigma_batch import calibrated_sigma_batch, csi_power_and_snr
 from wiros.bearing.algorithms.spectrum import angle_steering, interp_grid, refine_peak_1d
 from wiros.bearing.errors import BearingError
 from wiros.bearing.preprocess import Prepared
@@ -34,6 +34,23 @@ def frame_covariances(csi: np.ndarray) -> np.ndarray:
     re = np.einsum("fmtanta->fmn", g)
     im = np.einsum("fmtnt->fmn", g[:, :, :, 1, :, :, 0]) - np.einsum("fmtnt->fmn", g[:, :, :, 0, :, :, 1])
     return re + 1j * im
+
+
+def stack_chains_last(frames: list[Prepared]) -> np.ndarray:
+    """The CSI of frames of one shape stacked as (F, K, T, M), receive chains innermost (one pass; numpy's own
+    transposing copy of the stacked (F, K, M, T) is ~20x slower for these 4 x 4 inner blocks)."""
+    k, m, t = frames[0].csi.shape
+    out = np.empty((len(frames), k, t, m), frames[0].csi.dtype)
+    return np.stack([f.csi.transpose(0, 2, 1) for f in frames], out=out, casting="same_kind")
+
+
+def chains_last_covariances(csi_t: np.ndarray) -> np.ndarray:
+    """:func:`spatial_covariance` of each frame of ``csi_t`` (F, K, T, M): (F, M, M), one real Gram of the float
+    view per frame over the K·T snapshots (2M x 2M: a quarter of :func:`frame_covariances`' products when T = M)."""
+    n_f, k, t, m = csi_t.shape
+    v = np.ascontiguousarray(csi_t).view(np.float64).reshape(n_f, k * t, 2 * m)
+    g = np.matmul(v.transpose(0, 2, 1), v).reshape(n_f, m, 2, m, 2)
+    return (g[:, :, 0, :, 0] + g[:, :, 1, :, 1]) + 1j * (g[:, :, 1, :, 0] - g[:, :, 0, :, 1])
 
 
 def window_covariances(windows: list[list[Prepared]]) -> np.ndarray:
@@ -74,8 +91,9 @@ class AoaOnlyEstimator(BearingEstimator):
         return Estimate(theta, sigma, profile=prof)
 
     def estimate_windows(self, windows: list[list[Prepared]], with_profile: bool) -> list[Estimate | BearingError]:
-        """Vectorised over windows: stacked covariances, the Hermitian beamscan of all of them as one real GEMM
-        (:class:`~wiros.bearing.algorithms.batch.AnglePlan`), batched peak refinement, SNR and sigma model."""
+        """Vectorised over windows: stacked covariances and SNRs (in cache-sized chunks), then for all windows of a
+        group at once the Hermitian beamscan as one real GEMM (:class:`~wiros.bearing.algorithms.batch.AnglePlan`),
+        batched peak refinement and sigma model."""
         out: list[Estimate | BearingError | None] = [None] * len(windows)
         grid = self.grid
         periodic = grid.periodic
@@ -83,30 +101,35 @@ class AoaOnlyEstimator(BearingEstimator):
         prm = self.sigma_params
         keys = (self._scan_key(w[-1]) for w in windows)
         for idx in group_indices(keys).values():
-            for part in chunks(idx):
-                ws = [windows[i] for i in part]
-                p = ws[0][-1]
-                plan = self._scan_plan(p)
-                csi = np.stack([w[-1].csi for w in ws])                                    # (F, K, M, T)
-                r = frame_covariances(csi) if all(len(w) == 1 for w in ws) else window_covariances(ws)
-                power = (plan.basis @ plan.coefficients_cov(r)).T                          # (F, n_theta)
-                np.maximum(power, 0.0, out=power)
-                i = power.argmax(axis=1)
-                theta = grid.theta_rad[0] + step * refine_peak_batch(power, i, periodic)
-                _, snr = csi_power_and_snr(csi, p.baseband_hz)
-                if snr is None:
-                    snr = np.array([estimate_snr(w[-1].csi, w[-1].baseband_hz) for w in ws])
-                n_tx = p.csi.shape[2]
-                n_snap = np.array([sum(f.csi.shape[2] for f in w) / max(1, n_tx) for w in ws]) * n_tx
-                m = r.shape[1]
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    fit = power[np.arange(len(ws)), i] / (m * np.einsum("fmm->f", r).real)
-                sigma = calibrated_sigma_batch(self.positions(p), theta, p.freqs_hz, snr, n_snap, grid.theta_rad,
-                                               periodic, power, i, prm.kappa, prm.floor_rad, prm.ambiguity_rel_std,
-                                               fit)
-                for f, (k, t, s) in enumerate(zip(part, theta.tolist(), sigma.tolist())):
-                    prof = Profile(power[f].copy(), grid.theta_rad, None, "aoa") if with_profile else None
-                    out[k] = Estimate(t, s, profile=prof)
+            ws = [windows[i] for i in idx]
+            p = ws[0][-1]
+            covs, snrs = [], []
+            for part in chunks(ws, chunk_frames(p.csi.nbytes)):
+                csi = stack_chains_last([w[-1] for w in part])                             # (F, K, T, M)
+                single = all(len(w) == 1 for w in part)
+                covs.append(chains_last_covariances(csi) if single else window_covariances(list(part)))
+                trace = np.einsum("fmm->f", covs[-1]).real if single else None             # = Σ|h|²
+                _, snr = csi_power_and_snr(csi, p.baseband_hz, trace)
+                snrs.append(np.array([estimate_snr(w[-1].csi, w[-1].baseband_hz) for w in part]) if snr is None
+                            else snr)
+            r = covs[0] if len(covs) == 1 else np.concatenate(covs)
+            snr = snrs[0] if len(snrs) == 1 else np.concatenate(snrs)
+            plan = self._scan_plan(p)
+            power = (plan.basis @ plan.coefficients_cov(r)).T                              # (F, n_theta)
+            np.maximum(power, 0.0, out=power)
+            i = power.argmax(axis=1)
+            theta = grid.theta_rad[0] + step * refine_peak_batch(power, i, periodic)
+            n_tx = p.csi.shape[2]
+            n_snap = np.array([1.0 if len(w) == 1 else sum(f.csi.shape[2] for f in w) / max(1, n_tx)
+                               for w in ws]) * n_tx
+            m = r.shape[1]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                fit = power[np.arange(len(ws)), i] / (m * np.einsum("fmm->f", r).real)
+            sigma = calibrated_sigma_batch(self.positions(p), theta, p.freqs_hz, snr, n_snap, grid.theta_rad,
+                                           periodic, power, i, prm.kappa, prm.floor_rad, prm.ambiguity_rel_std, fit)
+            for f, (k, t, s) in enumerate(zip(idx, theta.tolist(), sigma.tolist())):
+                prof = Profile(power[f].copy(), grid.theta_rad, None, "aoa") if with_profile else None
+                out[k] = Estimate(t, s, profile=prof)
         return out      # type: ignore[return-value]
 
     def _scan_key(self, p: Prepared) -> tuple:

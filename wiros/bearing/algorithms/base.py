@@ -8,15 +8,17 @@ steering and peak-picking math is in :mod:`wiros.bearing.algorithms.spectrum`, t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, ClassVar, Sequence
 
 import numpy as np
 
 from wiros.arrays import ArrayGeometry
-from wiros.bearing.algorithms.batch import (AnglePlan, DelayPlan, Scan2D, calibrated_sigma_batch, chunks,
-                                            csi_power_and_snr, group_indices, scan_2d_batch)
+from wiros.bearing.algorithms.batch import (AnglePlan, DelayPlan, Scan2D, chunk_frames, chunks, direct_path_cells,
+                                            direct_path_from_cells, group_indices, scan_2d_batch)
 from wiros.bearing.algorithms.sigma import SigmaParams, calibrated_sigma, estimate_snr
+from wiros.bearing.algorithms.sigma_batch import calibrated_sigma_batch, csi_power_and_snr
 from wiros.bearing.algorithms.spectrum import (Grid, angle_steering, delay_steering, pick_direct_path,
                                                pick_direct_path_peaks)
 from wiros.bearing.errors import BadCsi, BearingError, UnknownAlgorithm
@@ -88,7 +90,8 @@ class BearingEstimator:
                          f"{list(self.array.chains)})", "array_mismatch")
         if not self.uses_window or len(frames) == 1:
             return [newest]
-        return [f for f in frames if np.array_equal(f.rx_chains, newest.rx_chains) and f.chan == newest.chan
+        rx = newest.rx_chains            # batched preprocessing shares one array per chain set: identity first
+        return [f for f in frames if (f.rx_chains is rx or np.array_equal(f.rx_chains, rx)) and f.chan == newest.chan
                 and f.bw_mhz == newest.bw_mhz]
 
     def estimate(self, window: Prepared | Sequence[Prepared], with_profile: bool = True) -> Estimate:
@@ -124,7 +127,7 @@ class BearingEstimator:
             results = BearingEstimator.estimate_windows(self, selected, with_profile)
         good: list[Estimate] = []
         for i, res in zip(jobs, results):
-            if isinstance(res, Estimate) and not np.isfinite(res.aoa_rad):
+            if isinstance(res, Estimate) and not math.isfinite(res.aoa_rad):
                 res = BadCsi("estimator produced a non-finite angle", "nonfinite_estimate")
             out[i] = res
             if isinstance(res, Estimate):
@@ -275,8 +278,9 @@ class BearingEstimator:
     def batch_2d(self, windows: list[list[Prepared]], with_profile: bool,
                  make_vectors: MakeVectors) -> list[Estimate | BearingError]:
         """The shared body of the 2-D estimators' :meth:`estimate_windows`. Windows are grouped by
-        :meth:`batch_key`; each group's matched filters run in chunks of
-        :data:`~wiros.bearing.algorithms.batch.SUB_BATCH` frames (cache-sized), its direct-path sigma model once.
+        :meth:`batch_key`; each group's matched filters run in cache-sized chunks
+        (:func:`~wiros.bearing.algorithms.batch.chunk_frames`), its θ cuts, refinements and sigma
+        model once (:func:`~wiros.bearing.algorithms.batch.direct_path_from_cells`).
         ``make_vectors(windows, csi, csi_power)`` returns (vectors (F, K, M, C), energy (F,), ok (F,) bool) of a
         chunk (``csi``: the newest frames' CSI stacked, ``csi_power`` their ``Σ|h|²``); windows it marks not ok go
         through the per-window :meth:`estimate_window`."""
@@ -284,9 +288,10 @@ class BearingEstimator:
         for idx in group_indices(self.batch_key(w) for w in windows).values():
             kept: list[int] = []
             scans: list[Scan2D] = []
+            cells: list[tuple[np.ndarray, np.ndarray]] = []
             energies: list[np.ndarray] = []
             snrs: list[np.ndarray | None] = []
-            for part in chunks(idx):
+            for part in chunks(idx, chunk_frames(windows[idx[0]][-1].csi.nbytes)):
                 ws = [windows[i] for i in part]
                 csi = np.stack([w[-1].csi for w in ws])
                 csi_power, snr = csi_power_and_snr(csi, ws[0][-1].baseband_hz)
@@ -300,7 +305,11 @@ class BearingEstimator:
                         continue
                     part = [part[k] for k in keep.tolist()]
                     vectors, energy, snr = vectors[keep], energy[keep], None if snr is None else snr[keep]
-                scans.append(self.scan_2d_batch(vectors, windows[part[0]][-1], full_power=with_profile))
+                if with_profile:
+                    scans.append(self.scan_2d_batch(vectors, windows[part[0]][-1], full_power=True))
+                else:
+                    delay, angle = self.batch_plans(windows[part[0]][-1])
+                    cells.append(direct_path_cells(delay, angle, vectors, self.direct_path_threshold))
                 kept += part
                 energies.append(energy)
                 snrs.append(snr)
@@ -308,8 +317,16 @@ class BearingEstimator:
                 continue
             present = [x for x in snrs if x is not None]
             snr_all = np.concatenate(present) if len(present) == len(snrs) else None
-            ests = self.finish_2d_batch(Scan2D.concatenate(scans), [windows[i] for i in kept], with_profile,
-                                        np.concatenate(energies), snr_all)
+            if with_profile:
+                scan = Scan2D.concatenate(scans)
+            else:
+                grid = self.grid
+                j, coef3 = (np.concatenate([c[0] for c in cells]), np.concatenate([c[1] for c in cells], axis=1)) \
+                    if len(cells) > 1 else cells[0]
+                scan = direct_path_from_cells(self.batch_plans(windows[kept[0]][-1])[1], j, coef3, grid.theta_rad,
+                                              grid.range_m, grid.periodic)
+            ests = self.finish_2d_batch(scan, [windows[i] for i in kept], with_profile, np.concatenate(energies),
+                                        snr_all)
             for i, est in zip(kept, ests):
                 out[i] = est
         return out      # type: ignore[return-value]

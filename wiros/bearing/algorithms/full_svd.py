@@ -52,19 +52,23 @@ def principal_vectors(windows: list[list[Prepared]], csi: np.ndarray,
     """Batched :func:`principal_subspace` (first vector) of windows of one shape: (vectors (F, K, M, 1), energy
     ``K·M``, ok); a window whose Gram has no positive eigenvalue is not ok (left to the per-window path)."""
     n_f, k, m = csi.shape[:3]
-    if all(len(w) == 1 for w in windows):
+    single = all(len(w) == 1 for w in windows)
+    if single and csi.shape[3] == 1:            # one column: eigh of the 1 x 1 Gram is (|y|², 1), |y|² = Σ|h|²
+        ok = csi_power > 0
+        return csi / np.sqrt(np.where(ok, csi_power, 1.0))[:, None, None, None], np.full(n_f, float(k * m)), ok
+    if single:
         y = csi.reshape(n_f, k * m, -1)
     else:
         y = np.stack([stacked_columns(w) for w in windows])                                  # (F, K·M, C)
     if y.shape[2] == 1:             # one column: eigh of the 1 x 1 Gram is (|y|², 1)
         top = np.maximum(gram(y)[:, 0, 0].real, 0.0)
-        u = y[..., 0]
+        ok = top > 0
+        u = y[..., 0] / np.sqrt(np.where(ok, top, 1.0))[:, None]
     else:
         w, v = np.linalg.eigh(gram(y))
         top = np.maximum(w[:, -1], 0.0)
-        u = np.matmul(y, v[:, :, -1:])[..., 0]
-    ok = top > 0
-    u = u / np.sqrt(np.where(ok, top, 1.0))[:, None]
+        ok = top > 0
+        u = np.matmul(y, v[:, :, -1:] / np.sqrt(np.where(ok, top, 1.0))[:, None, None])[..., 0]   # scale C, not K·M
     return u.reshape(n_f, k, m, 1), np.full(n_f, float(k * m)), ok
 
 
