@@ -164,6 +164,8 @@ class Observer:
         self.counting = False
         q = QoSProfile(depth=100)
         self.bearing_status: dict[str, object] = {}      # per-receiver bearing status (frames in/out, drops)
+        self.node_lag_s: list[float] = []                # in-process: each bearing_status's lag_s (the most a
+                                                          # bearing lagged its first datagram when published, per period)
         self.estimates: dict[int, int] = {}              # in-process: bearing_estimate received per router index
         if in_process:
             for i in range(n):
@@ -211,6 +213,8 @@ class Observer:
 
     def _on_bearing_status(self, msg) -> None:
         self.bearing_status[msg.rx_id] = msg
+        if self.counting and msg.frames_published:
+            self.node_lag_s.append(float(msg.lag_s))
 
     def close(self) -> None:
         self._stop.set()
@@ -364,6 +368,11 @@ def run(args: argparse.Namespace) -> dict:
             result["latency_ms"] = {q: round(float(np.percentile(lat, int(q[1:]))) * 1e3, 1)
                                     for q in ("p50", "p90", "p99")}
             result["latency_ms"]["max"] = round(float(lat.max()) * 1e3, 1)
+        node_lag = np.asarray(obs.node_lag_s)
+        if node_lag.size:       # per status period and node: an upper bound of the stage's own latency
+            result["node_lag_ms"] = {q: round(float(np.percentile(node_lag, int(q[1:]))) * 1e3, 1)
+                                     for q in ("p50", "p90", "p99")}
+            result["node_lag_ms"]["max"] = round(float(node_lag.max()) * 1e3, 1)
         agg: dict[str, dict] = {}
         for pid, rows in samples.items():
             if len(rows) < 3:

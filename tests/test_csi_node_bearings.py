@@ -187,3 +187,28 @@ def test_stage_counters_count_every_frame_once():
     assert rate_hz == pytest.approx(5 / csi_bearings.RATE_WINDOW_S) and lag == pytest.approx(0.04)
     assert c.snapshot(now_s=104.0)[1] == 0.0                 # the lag restarts after each status
     assert np.isclose(c.snapshot(now_s=200.0)[0][0][4], 0.0)  # old bearings leave the rate window
+
+
+def test_batch_is_due_batch_s_after_its_oldest_frame_arrived():
+    """Frames the receive loop drains late (stamped 80 ms ago) wait only the rest of ``bearings_batch_s``; frames
+    older than the batch are due at once; a fresh frame waits the whole batch."""
+    from wiros.csi.frames import Frame
+
+    def frame(t: float) -> Frame:
+        return Frame(csi=np.ones((234, 4, 4), complex), valid=np.ones((4, 4), bool), txmac="02:00:00:00:01:01",
+                     seq=16, chan=42, bw_mhz=80, rssi_dbm=-50, t=t, rx_id=ROUTER)
+
+    now = [1000.0]
+    cfg = csi_bearings.validate_stage_config({"channel": 36})
+    with ros_test_node("csi_bearings_batch_due") as node:
+        stage = csi_bearings.InProcessBearings(node, cfg, now_s=lambda: now[0], log=node.get_logger(), batch_s=0.1)
+        assert stage.wait_s() is None
+        stage.add([frame(now[0] - 0.08), frame(now[0] - 0.01)])
+        assert 0.0 < stage.wait_s() <= 0.021
+        stage.flush()
+        stage.add([frame(now[0] - 5.0)])
+        assert stage.wait_s() == 0.0
+        stage.flush()
+        stage.add([frame(now[0])])
+        assert 0.09 < stage.wait_s() <= 0.1
+        stage.flush()

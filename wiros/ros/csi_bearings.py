@@ -131,7 +131,7 @@ class InProcessBearings:
         self.log = log
         self.batch_s = float(batch_s)
         self._pending: list[Frame] = []
-        self._pending_since = 0.0          # time.monotonic() when the oldest waiting frame arrived
+        self._pending_since = 0.0          # time.monotonic() when the oldest waiting frame arrived (see add)
         self._warned: set[Key] = set()
         self.pub_estimate = node.create_publisher(BearingEstimate, "bearing_estimate", PUBLISH_DEPTH)
         self.pub_bearing = node.create_publisher(BearingMsg, "bearing", 10)
@@ -142,9 +142,12 @@ class InProcessBearings:
 
     # --- batching: the receive loop adds what it drained and flushes when due ---------------------------------
     def add(self, frames: Sequence[Frame]) -> None:
-        """Queue frames for the next batch."""
+        """Queue frames for the next batch. The batch is due ``batch_s`` after its oldest frame arrived (its stamp
+        on the node clock), not after the receive loop drained it: frames drained after a wait are already that old."""
         if frames and not self._pending:
-            self._pending_since = time.monotonic()
+            age_s = self._now_s() - min(float(f.t) for f in frames)
+            age_s = min(max(age_s, 0.0), self.batch_s) if math.isfinite(age_s) else 0.0
+            self._pending_since = time.monotonic() - age_s
         self._pending.extend(frames)
 
     def wait_s(self) -> float | None:
