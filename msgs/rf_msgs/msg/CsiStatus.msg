@@ -4,7 +4,7 @@ std_msgs/Header header
 
 string rx_id                # receiver id (router address)
 uint64 datagrams_received   # UDP datagrams received since start
-uint64 frames_published     # Wifi messages published since start
+uint64 frames_published     # frames assembled since start (published on `csi` while it has subscribers); bearing_status: bearings published
 
 string[] drop_reasons       # reasons datagrams were dropped (decode error keys)
 uint64[] drop_counts        # drops per reason, same order as drop_reasons
