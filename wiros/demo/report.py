@@ -158,7 +158,8 @@ def _real_errors(a: DemoAnalysis) -> list[str]:
         "the live nodes published keeps its time and link, and its AoA is redrawn from the error model "
         f"<code>{esc(r.model)}</code> (fitted to the real WiROS recording, docs/real_errors.md); SLAM, the "
         "localizer (track mode) and the IoT mapper then run on those bearings and the recorded odometry, before "
-        f"the kidnap, with their packaged configs ({r.bearings} bearings, {format_value(r.wall_s)} s). The last "
+        "the kidnap, with their packaged configs plus the demo's scene settings that are not about bearing "
+        f"errors (odometry noise, the robot's speed; {r.bearings} bearings, {format_value(r.wall_s)} s). The last "
         "column is what issue #15 asks of the apps on its own real-error scenes.")),
         table(real_error_rows(a), header=("figure", "live (channel simulator)", f"offline replay, {r.model} model",
                                           "issue #15 target"))]
