@@ -354,3 +354,86 @@ def test_the_pose_covariance_is_in_the_map_frame():
     assert abs(pose.theta() - np.pi / 2) < 1e-6
     assert cov[0, 0] > 2.0 * cov[1, 1] > 0.0
     assert np.allclose(cov, cov.T) and cov[2, 2] > 0.0
+
+
+def _first_150_s(run, cfg):
+    """Drive the first 150 s (the slam_node test's run) without a final flush, as the node publishes them."""
+    be = SlamBackend([ApSpec(a.id, a.rx_id, a.mac, array_linear=a.array_linear) for a in run.aps], run.robot_id,
+                     run.robot_mac, cfg)
+    bi = 0
+    for t, p in zip(run.odom.t, run.odom.poses):
+        if t > 150.0:
+            break
+        while bi < len(run.bearings) and run.bearings[bi].t <= t:
+            be.add_bearing(run.bearings[bi])
+            bi += 1
+        be.add_odometry(float(t), *map(float, p))
+    return be
+
+
+def test_packaged_config_on_independent_heavy_tailed_errors():
+    """The packaged slam_node.yaml (loose odometry) on the simulator-like heavy-tailed errors, first 150 s of seed 0
+    (the slam_node test's run): the real-error whitening must not discount these independent bearings. Before the
+    correlation was measured from the bearings (bench/RESULTS.md, issue #15 regression) every bearing counted 1/14:
+    last keyframe 1.37 m off, ATE 0.70 m (SlamConfig.before_issue15(): 0.04 m, 0.09 m)."""
+    from wiros_slam.config import load_config
+
+    cfg, _ = load_config()
+    run = make_run(0)
+    be = _first_150_s(run, cfg)
+    kt, kp = be.keyframes()
+    last = float(np.hypot(*(kp[-1, :2] - run.truth.pose_at(kt[-1])[:2])))
+    assert last < 0.3 and ate_rmse_m(kt, kp[:, :2], run.truth) < 0.3, (last, be.stats)
+    assert be.bearing_corr_frac() == 0.0
+
+
+def test_bearing_correlation_is_measured_from_the_bearings():
+    """LinkCorrelation: independent errors (second differences as large as the reported sigma says) give f = 0;
+    errors correlated over metres of travel keep the configured bearing_corr_frac; with bearing_corr_from_data off,
+    or before enough bearings, f is the configured one. κ follows f."""
+    from wiros_slam.bearings import LinkCorrelation
+
+    rng = np.random.default_rng(1)
+    sigma, step_m = np.deg2rad(9.0), 0.25
+    dist = np.arange(400) * step_m
+    geometry = np.arctan2(10.0, 30.0 - dist)                     # a robot passing an AP 10 m off its track
+    slow = np.zeros(len(dist))
+    for i in range(1, len(dist)):                                 # OU over travel, 3.3 m, most of the variance
+        r = np.exp(-step_m / 3.3)
+        slow[i] = r * slow[i - 1] + np.sqrt(1 - r * r) * rng.standard_normal()
+    cases = {"independent": sigma * rng.standard_normal(len(dist)),
+             "correlated": sigma * (0.9 * slow + 0.3 * rng.standard_normal(len(dist)))}
+    got = {}
+    for name, err in cases.items():
+        for from_data in (True, False):
+            lc = LinkCorrelation(SlamConfig(bearing_corr_from_data=from_data))
+            assert lc.frac() == 0.5
+            rhos = [lc.observe(("robot", "ap0", False), float(d), float(g + e), sigma)
+                    for d, g, e in zip(dist, geometry, err)]
+            got[name, from_data] = lc.frac()
+            assert rhos[0] == 0.0 and rhos[1] == pytest.approx(np.exp(-step_m / 3.3))
+            assert lc.kappa(rhos[1]) == pytest.approx(1.0 if got[name, from_data] == 0.0 else 13.7, rel=0.01)
+    assert got == {("independent", True): 0.0, ("independent", False): 0.5, ("correlated", True): 0.5,
+                   ("correlated", False): 0.5}
+
+
+def test_link_bias_is_taken_out_of_a_bearing_only_as_far_as_measured():
+    """factor_sigma: the link bias (link_bias_sigma_rad) comes out of a bearing's sigma at most by the measured slow
+    share of its variance (LinkCorrelation.slow_share: 0 for independent errors, whose AP covariances the full
+    shrink made overconfident); unmeasured (1) it is the full sqrt(sigma² − bias²)."""
+    import gtsam
+    from wiros_slam.bearings import LinkCorrelation, Obs, factor_sigma
+
+    cfg = SlamConfig()
+    sigma = np.deg2rad(9.0)
+    o = Obs(True, 0, gtsam.Pose2(), 0.0, sigma, False)
+    full = np.sqrt(sigma ** 2 - cfg.link_bias_sigma_rad ** 2)
+    assert factor_sigma(cfg, o)[0] == pytest.approx(full)
+    assert factor_sigma(cfg, o, 0.0)[0] == pytest.approx(sigma)
+    assert factor_sigma(cfg, o, 0.1)[0] == pytest.approx(np.sqrt(0.9) * sigma)
+    lc = LinkCorrelation(cfg)
+    assert lc.slow_share() == 1.0
+    rng = np.random.default_rng(2)
+    for i in range(200):
+        lc.observe(("robot", "ap0", False), 0.25 * i, float(sigma * rng.standard_normal()), sigma)
+    assert lc.slow_share() < 0.2
