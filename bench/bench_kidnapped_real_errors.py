@@ -4,9 +4,12 @@
 Per seed: snapshot median error (fixes every 0.5 s), track median error (after 5 s), false "lost" events; pooled per
 model: the fraction of outputs whose reported 2-sigma ellipse (chi-square 2 dof <= 6.18) holds the truth.
 "before" = the former defaults (snapshot from each AP's latest bearing, every bearing weighted as independent;
-track covariance = the smoother's marginal alone). Seeds 0-4 were looked at while choosing; 5-9 are held out.
+track covariance = the smoother's marginal alone); "no link bias" = the defaults without the per-link bias
+calibration (``link_bias: none``); "after" = the current defaults. Bearings are bias-corrected as ``wiros localize``
+does (:func:`kidnapped.linkbias.calibrate_bearings` with the mode's setting). Seeds 0-4 were looked at while
+choosing; 5-9 are held out.
 
-    .venv/bin/python bench/bench_kidnapped_real_errors.py [--seeds 10] [--markdown]
+    .venv/bin/python bench/bench_kidnapped_real_errors.py [--seeds 10] [--variants before,no_link_bias,after]
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ import sys
 import numpy as np
 
 from kidnapped.config import LocalizerConfig
+from kidnapped.linkbias import calibrate_bearings
 from kidnapped.snapshot import snapshot_batch
 from kidnapped.synthetic import HEAVY_TAILED, make_run
 from kidnapped.track import track_batch
 
 CHI2_2DOF_2SIGMA = 6.18
-BEFORE = dict(per_ap="latest", per_ap_weight="each", track_cov_floor="none")
+BEFORE = dict(per_ap="latest", per_ap_weight="each", track_cov_floor="none", link_bias="none")
+VARIANTS = {"before": BEFORE, "no_link_bias": dict(link_bias="none"), "after": {}}
 
 
 def inside_2sigma(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -34,10 +39,10 @@ def inside_2sigma(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
 def run(seed: int, errors: str, cfg: LocalizerConfig) -> dict:
     r = make_run(seed, errors=errors, t_kidnap_s=1e9)
     ep = np.arange(2.0, 120.0, 0.5)
-    s = snapshot_batch(r.aps, r.bearings, ep, cfg)
+    s = snapshot_batch(r.aps, calibrate_bearings(r.aps, r.bearings, cfg.for_mode("snapshot")), ep, cfg)
     ok = np.isfinite(s.xy[:, 0])
     es = s.xy[ok] - r.truth_xy(ep[ok])
-    tr = track_batch(r.aps, r.bearings, cfg)
+    tr = track_batch(r.aps, calibrate_bearings(r.aps, r.bearings, cfg.for_mode("track")), cfg)
     m = tr.t > 5.0
     et = tr.xy[m] - r.truth_xy(tr.t[m])
     return {"bearing_med_deg": float(np.degrees(np.median(r.abs_error_rad))),
@@ -50,12 +55,17 @@ def run(seed: int, errors: str, cfg: LocalizerConfig) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--variants", default="before,no_link_bias,after", help=f"comma-separated, of {sorted(VARIANTS)}")
     args = ap.parse_args(argv)
+    unknown = set(args.variants.split(",")) - set(VARIANTS)
+    if unknown:
+        ap.error(f"unknown variants {sorted(unknown)}; known: {sorted(VARIANTS)}")
     rows = ["| error model | variant | seeds | bearing median (deg) | snapshot median per seed (m) | "
             "track median per seed (m) | false lost | 2-sigma coverage snapshot / track |",
             "|---|---|---|---|---|---|---|---|"]
     for errors in ("wiros_real", HEAVY_TAILED):
-        for name, cfg in (("before", LocalizerConfig(**BEFORE)), ("after", LocalizerConfig())):
+        for name in args.variants.split(","):
+            cfg = LocalizerConfig(**VARIANTS[name])
             for seeds, label in ((range(0, min(5, args.seeds)), "0-4"), (range(5, args.seeds), f"5-{args.seeds - 1}")):
                 if not len(seeds):
                     continue

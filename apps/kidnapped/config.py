@@ -43,6 +43,15 @@ class LocalizerConfig:
     adaptive_window: int = 300
     track_cov_floor: str = "snapshot"
     track_per_ap: str = "latest"
+    # per-link bias calibration (kidnapped.linkbias)
+    link_bias: str = "calibrate"
+    track_link_bias: str = "none"
+    link_bias_prior_deg: float = 6.0
+    link_bias_epoch_s: float = 1.0
+    link_bias_update_s: float = 5.0
+    link_bias_horizon_s: float = 300.0
+    link_bias_corr_s: float = 6.0
+    link_bias_min_epochs: int = 10
 
     def __post_init__(self) -> None:
         for name in ("per_ap", "track_per_ap"):
@@ -58,6 +67,15 @@ class LocalizerConfig:
             raise ParameterError(f"track_cov_floor must be snapshot or none, got {self.track_cov_floor!r}")
         if self.per_ap_weight not in ("each", "one"):
             raise ParameterError(f"per_ap_weight must be each or one, got {self.per_ap_weight!r}")
+        for name in ("link_bias", "track_link_bias"):
+            if getattr(self, name) not in ("none", "calibrate"):
+                raise ParameterError(f"{name} must be none or calibrate, got {getattr(self, name)!r}")
+        for name in ("link_bias_prior_deg", "link_bias_epoch_s", "link_bias_update_s", "link_bias_horizon_s",
+                     "link_bias_corr_s"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if self.link_bias_min_epochs < 3:
+            raise ParameterError(f"link_bias_min_epochs must be >= 3, got {self.link_bias_min_epochs!r}")
         if self.mirror not in ("none", "mixture"):
             raise ParameterError(f"mirror must be none or mixture, got {self.mirror!r}")
         for name in ("window_s", "robust_k", "track_robust_k", "keyframe_s", "lag_s", "walk_sigma_m_rts", "gate_sigmas"):
@@ -70,6 +88,11 @@ class LocalizerConfig:
         """The config of the snapshot fixes track mode uses (start, re-start, lost check, covariance floor):
         ``per_ap = track_per_ap``."""
         return replace(self, per_ap=self.track_per_ap)
+
+    def for_mode(self, mode: str) -> "LocalizerConfig":
+        """The config a ``mode`` ("snapshot" or "track") runs with: track mode calibrates link biases as
+        ``track_link_bias`` says (``link_bias`` is snapshot mode's)."""
+        return self if mode != "track" else replace(self, link_bias=self.track_link_bias)
 
     @classmethod
     def from_dict(cls, data: dict | None) -> "LocalizerConfig":

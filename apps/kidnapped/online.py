@@ -4,7 +4,8 @@
 repeats (the same AP re-sending the same source frame's estimate: equal ``seq`` and equal angle, counted in
 ``n_repeats``), and on :meth:`advance` closes keyframes up to the newest stamp minus one keyframe of slack. Each closed
 keyframe runs the same code as the batch CLI: a snapshot fix (:func:`kidnapped.snapshot.snapshot_batch` on the recent
-window) and, in track mode, :class:`kidnapped.track.TrackLocalizer`. Outputs are :class:`Output` rows, each keyframe
+window, its bearings corrected by the per-link bias calibrated so far, :class:`kidnapped.linkbias.LinkBiasCalibrator`,
+when the mode's ``link_bias`` says so) and, in track mode, :class:`kidnapped.track.TrackLocalizer`. Outputs are :class:`Output` rows, each keyframe
 at most once (track mode: its smoothed estimate ``output_lag_s`` later).
 """
 
@@ -19,6 +20,7 @@ import numpy as np
 from wiros.errors import ParameterError
 from kidnapped.aps import AccessPoint
 from kidnapped.config import LocalizerConfig
+from kidnapped.linkbias import LinkBiasCalibrator
 from kidnapped.snapshot import BearingArrays, snapshot_batch
 from kidnapped.track import TrackLocalizer
 
@@ -47,6 +49,8 @@ class OnlineLocalizer:
         self.last: dict[int, tuple[int, float]] = {}
         self.tracker = TrackLocalizer(aps, self.cfg) if mode == "track" else None
         self.snapshot_cfg = self.cfg.track_snapshots() if self.tracker is not None else self.cfg
+        mode_cfg = self.cfg.for_mode(mode)        # link_bias (snapshot) or track_link_bias (track)
+        self.link_bias = LinkBiasCalibrator(aps, mode_cfg) if mode_cfg.link_bias == "calibrate" else None
         self.next_kf: float | None = None
         self.newest_t = -math.inf
         self.last_out_t = -math.inf
@@ -95,6 +99,11 @@ class OnlineLocalizer:
             while self.buf and self.buf[0][0] < t - max(cfg.window_s, cfg.keyframe_s) - 1.0:
                 self.buf.popleft()
             b = self._arrays(t)
+            if self.link_bias is not None:        # as calibrate_bearings, online: correct by the estimate so far,
+                new_b = b.t > t - cfg.keyframe_s  # then feed the keyframe's bearings (time order: late ones dropped)
+                self.link_bias.add(b.t[new_b], b.ap_index[new_b], b.aoa_rad[new_b], b.sigma_rad[new_b])
+                b = BearingArrays(b.t, b.ap_index, b.aoa_rad - self.link_bias.bias_rad[b.ap_index], b.sigma_rad)
+                self.link_bias.advance(t)
             snap = snapshot_batch(self.aps, b, np.array([t]), self.snapshot_cfg)
             ok = snap.n_aps[0] >= cfg.min_aps and np.all(np.isfinite(snap.xy[0]))
             if self.tracker is None:

@@ -8,7 +8,9 @@ AP's MAC) make the robot yaw observable: ``yaw = circular mean(world bearing rob
 Snapshot mode associates the APs' bearings either by time (``association="time"``: sliding windows of ``window_s``)
 or by frame (``"seq"``: one fix per :class:`kidnapped.associate.Transmission`, for routers with unsynchronised
 clocks); ``"auto"`` picks ``seq`` when the routers share sequence numbers. :func:`summarize` condenses the fixes of a
-static transmitter into one position with an honest covariance.
+static transmitter into one position with an honest covariance. Time-associated bearings are first corrected by each
+link's causal bias estimate (:func:`kidnapped.linkbias.calibrate_bearings`; ``link_bias`` in snapshot mode,
+``track_link_bias`` in track mode); seq-associated fixes are not.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from wiros.errors import ParameterError
 from kidnapped.aps import AccessPoint
 from kidnapped.associate import ap_side, associate, resolve_mode, transmission_arrays
 from kidnapped.config import LocalizerConfig
+from kidnapped.linkbias import calibrate_bearings
 from kidnapped.snapshot import BearingArrays, snapshot_batch, snapshot_rows
 from kidnapped.track import track_batch
 
@@ -143,6 +146,7 @@ def localize_report(aps: list[AccessPoint], bearings: list[Bearing], mode: str =
         t, xy, cov, n_aps = r.t, r.xy, r.cov, r.n_aps
         txmacs = np.array([g.txmac for g in groups], dtype=object)
     else:
+        b = calibrate_bearings(aps, b, cfg.for_mode(mode))
         if mode == "snapshot":
             r = snapshot_batch(aps, b, np.unique(b.t), cfg)
             t, xy, cov, n_aps = r.t, r.xy, r.cov, r.n_aps

@@ -18,6 +18,15 @@ localizer:
   region_margin_m: 3.0       # search region = AP bounding box grown by this margin
   n_iter: 15                 # robust Gauss-Newton iterations per start
   speed_prior_m_s: 0.3       # held bearings of age a get sigma^2 + (v a / range)^2
+  link_bias: calibrate       # calibrate | none: each link's constant AoA offset estimated online from the fixes so far
+                             #   (kidnapped.linkbias; one free position per epoch + one bias per AP, robust, causal) and
+                             #   subtracted. Real recording: snapshot median 1.058 -> 0.885 m (bench/RESULTS.md, #15)
+  link_bias_prior_deg: 6.0   # prior sigma of a link's bias (the real links' spread: 5.7 deg)
+  link_bias_epoch_s: 1.0     # one summary per AP (median AoA) per epoch
+  link_bias_update_s: 5.0    # re-calibration period (s); bearings use the last update before them
+  link_bias_horizon_s: 300.0 # epochs older than this are forgotten (s)
+  link_bias_corr_s: 6.0      # correlation time of a link's residuals (s): the prior counts against one per this
+  link_bias_min_epochs: 10   # no correction before this many epochs with >= 3 APs
   # --- track mode (fixed-lag smoother) ---
   keyframe_s: 0.2            # robot position keyframe period (s); one output fix per keyframe
   lag_s: 3.0                 # smoother lag (s)
@@ -32,6 +41,8 @@ localizer:
                              #   the node publishes each pose once, output_lag_s late, stamped with its own time
   ap_yaw_sigma_deg: 10.0     # prior sigma on each AP's array yaw (self-calibrated online; kept across re-inits)
   track_per_ap: latest       # per_ap of the snapshot fixes track mode starts, re-starts and checks itself with
+  track_link_bias: none      # link_bias of track mode (calibrate measured worse there: its AP-yaw self-calibration
+                             #   already absorbs the offsets; real recording 0.771 -> 0.891 m)
   track_cov_floor: snapshot  # snapshot = reported covariance = smoother's + the snapshot fix's there (the smoother
                              #   counts every bearing as independent; none = the smoother's alone, 2-sigma coverage
                              #   0.3-0.4 on the real-error model against 0.8-0.9)
