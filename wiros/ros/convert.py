@@ -4,7 +4,8 @@
 - yaw <-> ``geometry_msgs/Quaternion`` (a rotation about +z): :func:`yaw_from_quaternion`, :func:`set_yaw`;
 - MAC addresses: ``uint8[]`` <-> ``"aa:bb:cc:dd:ee:ff"`` (:func:`mac_from_msg`, :func:`mac_to_msg`);
 - ``rf_msgs/Wifi`` <-> :class:`~wiros.csi.frames.Frame`;
-- ``rf_msgs/BearingEstimate`` and upstream ``rf_msgs/Bearing`` <-> :class:`~wiros.bearing.types.Bearing`;
+- ``rf_msgs/BearingEstimate`` and upstream ``rf_msgs/Bearing`` <-> :class:`~wiros.bearing.types.Bearing`; a
+  BearingEstimate also straight to its serialized (CDR) bytes, :func:`bearing_estimate_cdr`;
 - the CSI node's ``rf_msgs/Rssi``, ``AccessPoints``, ``ChannelSwitch`` and ``CsiStatus``.
 
 The ROS-free halves live in the core and are reused here: the Wifi field mapping and the stamp arithmetic in
@@ -165,6 +166,67 @@ def bearing_to_estimate_msg(b: Bearing, header: Any) -> BearingEstimate:
     out.algorithm = b.algorithm
     out.calibrated = bool(b.calibrated)
     return out
+
+
+_CDR_ENCAPSULATION = b"\x00\x01\x00\x00"      # plain CDR, little endian (what rmw_fastrtps writes)
+_CDR_U32 = struct.Struct("<I")
+_CDR_STAMP = struct.Struct("<iI")
+_CDR_CHAN_BW = struct.Struct("<BB")
+_CDR_RSSI_SEQ = struct.Struct("<iI")
+_CDR_AOA_AOD = struct.Struct("<dd?")
+_CDR_SIGMAS = struct.Struct("<dd")
+
+
+def _cdr_align(out: bytearray, size: int) -> None:
+    out += bytes(-(len(out) - len(_CDR_ENCAPSULATION)) % size)   # alignment counts from after the encapsulation
+
+
+def _cdr_string(out: bytearray, text: str) -> None:
+    data = text.encode("utf-8")
+    _cdr_align(out, 4)
+    out += _CDR_U32.pack(len(data) + 1)
+    out += data
+    out.append(0)
+
+
+def _c_unsigned(value: int, bits: int) -> int:
+    """An unsigned integer field as rclpy's C conversion stores it: wrapped modulo 2**bits; negative raises."""
+    if value < 0:
+        raise ValueError(f"{value} cannot be an unsigned field")
+    return value & ((1 << bits) - 1)
+
+
+def _c_int32(value: int) -> int:
+    """An int32 field as rclpy's C conversion stores it (wrapped into the type's range)."""
+    return (value + 2**31) % 2**32 - 2**31
+
+
+def bearing_estimate_cdr(b: Bearing, stamp: tuple[int, int], frame_id: str) -> bytes:
+    """The serialized ``rf_msgs/BearingEstimate`` of a bearing: what ``rclpy.serialization.serialize_message(
+    bearing_to_estimate_msg(b, header))`` gives for a header of ``stamp`` (sec, nanosec) and ``frame_id`` (the same
+    bytes but for the alignment padding, zero here), without building the message (a publisher takes the bytes as
+    they are, at a fraction of the CPU). Integers out of their field's range wrap as in rclpy's conversion, negative
+    ones in an unsigned field raise :class:`ValueError` (rclpy fails there too), and so does a malformed MAC."""
+    aod, s_aod = b.aod_rad, b.sigma_aod_rad
+    has_aod = aod is not None and s_aod is not None and math.isfinite(aod) and math.isfinite(s_aod)
+    out = bytearray(_CDR_ENCAPSULATION)
+    out += _CDR_STAMP.pack(*stamp)
+    _cdr_string(out, frame_id)
+    _cdr_string(out, b.rx_id)
+    mac = mac_to_bytes(b.txmac)
+    _cdr_align(out, 4)
+    out += _CDR_U32.pack(len(mac))
+    out += mac
+    out += _CDR_CHAN_BW.pack(_c_unsigned(int(b.chan), 8), _c_unsigned(int(b.bw_mhz), 8))
+    _cdr_align(out, 4)
+    out += _CDR_RSSI_SEQ.pack(_c_int32(_rssi_field(b.rssi_dbm)), _c_unsigned(int(b.seq), 32))
+    _cdr_align(out, 8)
+    out += _CDR_AOA_AOD.pack(float(b.aoa_rad), float(aod) if has_aod else math.nan, has_aod)  # type: ignore[arg-type]
+    _cdr_align(out, 8)
+    out += _CDR_SIGMAS.pack(float(b.sigma_aoa_rad), float(s_aod) if has_aod else math.nan)  # type: ignore[arg-type]
+    _cdr_string(out, b.algorithm)
+    out.append(1 if b.calibrated else 0)
+    return bytes(out)
 
 
 def bearing_to_upstream_msg(b: Bearing, header: Any, *, ap_id: int = 0, n_tx: int = 0, n_rx: int = 0) -> BearingMsg:

@@ -30,6 +30,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rf_msgs.msg import Bearing as BearingMsg
 from rf_msgs.msg import BearingEstimate, CsiStatus
@@ -37,10 +38,11 @@ from std_msgs.msg import Header
 
 from wiros.bearing.types import Bearing, Drop
 from wiros.csi.frames import Frame
+from wiros.csi.wifi_msg import stamp_from_time
 from wiros.errors import ParameterError
 from wiros.ros import bearing_params
 from wiros.ros.bearing_params import STAGE_PARAMETERS, BearingNodeConfig, make_pipeline
-from wiros.ros.convert import bearing_to_estimate_msg, bearing_to_upstream_msg, time_to_msg
+from wiros.ros.convert import bearing_estimate_cdr, bearing_to_upstream_msg, time_to_msg
 
 PREFIX = "bearing."
 # the bearing parameters csi_node declares: bearing_node's, prefixed (same defaults, types and meanings)
@@ -190,10 +192,13 @@ class InProcessBearings:
             if not (math.isfinite(res.aoa_rad) and math.isfinite(res.sigma_aoa_rad)):   # the pipeline ensures it
                 outcomes.append((key, "nonfinite_estimate"))
                 continue
-            header = Header(stamp=time_to_msg(frame.t), frame_id=self.cfg.frame_id or key[0])
+            stamp = stamp_from_time(frame.t)
+            frame_id = self.cfg.frame_id or key[0]
             try:
-                self.pub_estimate.publish(bearing_to_estimate_msg(res, header))
+                # serialized here: rclpy's conversion of the message object costs several times more
+                self.pub_estimate.publish(bearing_estimate_cdr(res, stamp, frame_id))
                 if upstream:
+                    header = Header(stamp=Time(sec=stamp[0], nanosec=stamp[1]), frame_id=frame_id)
                     self.pub_bearing.publish(bearing_to_upstream_msg(res, header, n_tx=int(frame.valid_tx.sum()),
                                                                      n_rx=int(frame.valid_rx.sum())))
             except Exception as exc:  # noqa: BLE001 - e.g. publishing during shutdown
