@@ -16,7 +16,7 @@ import gtsam
 import numpy as np
 
 from .apinit import _best_yaw, init_ap_pose, ray_region_radius_m
-from .bearings import ApState, Obs, corr_kappa
+from .bearings import ApState, Obs
 from .config import SlamConfig
 
 
@@ -61,12 +61,8 @@ def entry_pose(cfg: SlamConfig, ap: ApState, keyframe_poses: Callable[[], Sequen
         np.array([[pose_t(o).x(), pose_t(o).y()] for o in aps]).reshape(-1, 2),
         np.array([o.local_rad for o in aps]), np.array([o.sigma_rad for o in aps]),
         ap.spec.array_linear)
-    # the fit counts its bearings as independent: correlated ones carry 1/kappa of the information each. The
-    # acceptance counts them at the configured bearing_corr_frac, not the measured one, so init_max_sigma_m and
-    # init_max_region_m mean the same whatever LinkCorrelation measures (with the measured f = 0 of independent
-    # heavy-tailed bearings a linear-array AP once entered 19 m off)
-    f_cfg = cfg.bearing_corr_frac
-    n_eff = float(sum(1.0 / corr_kappa(o.rho, f_cfg) for o in ap.buffer))
+    # the fit counts its bearings as independent: correlated ones carry 1/kappa of the information each
+    n_eff = float(sum(1.0 / o.kappa for o in ap.buffer))
     infl = float(np.sqrt(max(1.0, (len(rob) + len(aps)) / max(n_eff, 1e-9))))
     if res is not None:
         res = dataclasses.replace(res, sigma_xy_m=res.sigma_xy_m * infl)
@@ -76,7 +72,7 @@ def entry_pose(cfg: SlamConfig, ap: ApState, keyframe_poses: Callable[[], Sequen
         return None
     if cfg.init_max_region_m > 0:
         sub = rob[::max(1, len(rob) // 48)]
-        n_eff_rob = float(sum(1.0 / corr_kappa(o.rho, f_cfg) for o in ap.buffer if o.robot_side))
+        n_eff_rob = float(sum(1.0 / o.kappa for o in ap.buffer if o.robot_side))
         sp = [pose_t(o) for o in sub]
         radius = ray_region_radius_m(res.xy_m, np.array([[p.x(), p.y()] for p in sp]).reshape(-1, 2),
                                      np.array([p.theta() + o.local_rad for p, o in zip(sp, sub)]),

@@ -222,11 +222,6 @@ class SlamBackend:
         pose = self.map_to_odom().compose(self._odom.poses[-1])
         return self._odom.t[-1], pose, world_pose_cov(pose.theta(), self._rob_cov)
 
-    def bearing_corr_frac(self) -> float:
-        """The fraction of a bearing's error variance counted as correlated over travel, as now estimated
-        (``bearing_corr_frac``, or less when the bearings show less: :class:`~wiros_slam.bearings.LinkCorrelation`)."""
-        return self._correlation.frac()
-
     def heading_bias_rad_per_m(self) -> float:
         """The estimated odometry heading bias (0 when not estimated)."""
         return self._bias
@@ -319,15 +314,13 @@ class SlamBackend:
             return make_obs(self.cfg, rs, kk, self._kf_odom[kk].between(odom_t), angle, sigma, ap)
 
         obs = [obs_at(robot_side, float(b.aoa_rad), sig)]
+        obs[0].kappa = self._correlation.kappa((str(b.rx_id), str(b.txmac).lower(), False), dist)
         aod = getattr(b, "aod_rad", None)
         if aod is not None and np.isfinite(aod):
             s_aod = getattr(b, "sigma_aod_rad", None)
             s_aod = float(s_aod) if s_aod is not None and np.isfinite(s_aod) else sig
             obs.append(obs_at(not robot_side, float(aod), s_aod))
-        for o, is_aod in zip(obs, (False, True)):
-            # (robot-side angles plus the odometry yaw: the correlation estimate must not see the robot turn)
-            angle = o.local_rad + (odom_t.theta() if o.robot_side else 0.0)
-            o.rho = self._correlation.observe((str(b.rx_id), str(b.txmac).lower(), is_aod), dist, angle, o.sigma_rad)
+            obs[1].kappa = self._correlation.kappa((str(b.rx_id), str(b.txmac).lower(), True), dist)
         for o in obs:
             self.stats["robot_side" if o.robot_side else "ap_side"] += 1
             if ap.initialised:
@@ -355,15 +348,14 @@ class SlamBackend:
         return k
 
     def _add_bearing_factor(self, ap: ApState, o: Obs, gate: bool) -> bool:
-        o.kappa = self._correlation.kappa(o.rho)
         meas, innov, pred_sigma = keyframe_measurement(self.cfg, ap, o, self._kf_est[o.kf], self._rob_cov)
         if gate and abs(innov) > self.cfg.gate_k * np.hypot(o.sigma_rad, pred_sigma):
             self.stats["gated"] += 1
             return False
         robust = None if self.cfg.robust == "none" else self.cfg.robust
-        sigma, robust_k = factor_sigma(self.cfg, o, self._correlation.slow_share())
+        sigma, robust_k = factor_sigma(self.cfg, o)
         if o.robot_side and self.cfg.link_bias_sigma_rad > 0:
-            f = bearing_factor(self._sensor_pose(ap, o.kf, o.sigma_rad), A(ap.index), meas, sigma,
+            f = bearing_factor(self._sensor_pose(ap, o.kf), A(ap.index), meas, sigma,
                                observer_mount=self.cfg.robot_mount, robust=robust, robust_k=robust_k)
         elif o.robot_side:
             f = bearing_factor(X(o.kf), A(ap.index), meas, sigma, observer_mount=self.cfg.robot_mount,
@@ -376,10 +368,8 @@ class SlamBackend:
         self.stats["factors"] += 1
         return True
 
-    def _sensor_pose(self, ap: ApState, k: int, bearing_sigma_rad: float) -> int:
-        """The key of keyframe ``k``'s sensor pose for ``ap``'s robot-side bearings (created on first use; a new
-        bias state's prior is ``link_bias_sigma_rad``, at most the measured slow share of ``bearing_sigma_rad``'s
-        variance, :meth:`LinkCorrelation.slow_share`: independent bearings show no bias to estimate)."""
+    def _sensor_pose(self, ap: ApState, k: int) -> int:
+        """The key of keyframe ``k``'s sensor pose for ``ap``'s robot-side bearings (created on first use)."""
         kv = V(ap.index * V_STRIDE + k)
         if k in ap.sensor_kfs:
             return kv
@@ -388,9 +378,7 @@ class SlamBackend:
             # a new pass: a new bias state, equal to the previous pass's (up to the random walk)
             kd = D(ap.index * V_STRIDE + k)
             self._values.insert(kd, np.array([ap.bias_rad]))
-            prior = min(self.cfg.link_bias_sigma_rad,
-                        float(np.sqrt(self._correlation.slow_share())) * bearing_sigma_rad)
-            self._graph.add(link_bias_factor(self.cfg, ap.bias_key, kd, abs(dist - ap.bias_dist_m), prior))
+            self._graph.add(link_bias_factor(self.cfg, ap.bias_key, kd, abs(dist - ap.bias_dist_m)))
             ap.bias_key, ap.bias_dist_m = kd, dist
         v_lin, factors = sensor_pose_factors(X(k), kv, ap.bias_key, self._kf_est[k], ap.bias_rad)
         self._values.insert(kv, v_lin)
@@ -401,8 +389,6 @@ class SlamBackend:
         return kv
 
     def _try_init(self, ap: ApState) -> None:
-        for o in ap.buffer:             # the correlation as now estimated (LinkCorrelation)
-            o.kappa = self._correlation.kappa(o.rho)
         entry = entry_pose(self.cfg, ap, self._fresh_kf_est)
         if entry is None:
             return

@@ -8,7 +8,7 @@ measurement and weight.
 
 from __future__ import annotations
 
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -23,10 +23,6 @@ from .config import ApSpec, SlamConfig
 
 _MAX_KAPPA = 1e3                       # cap of the correlation inflation (a robot standing still)
 _MAX_LINKS = 4096                      # links remembered for bearing_min_interval_s (least recently heard evicted)
-_FAST_MAX_GAP_M = 1.0                  # LinkCorrelation: successive bearings this close (travel) form a 2nd difference
-_FAST_MIN_SAMPLES = 30                 # ... the data decide f from this many differences on
-_FAST_SAMPLES = 1000                   # ... the latest this many (pooled over links)
-_FAST_REFRESH = 10                     # ... re-estimated every this many
 
 
 class BearingLike(Protocol):
@@ -50,8 +46,7 @@ class Obs:
     local_rad: float        # AoA in the receiving array's frame (robot array or AP array)
     sigma_rad: float
     linear: bool
-    kappa: float = 1.0      # correlation inflation of the information (see SlamConfig.bearing_corr_length_m) ...
-    rho: float = 0.0        # ... from this error correlation with the link's previous bearing (LinkCorrelation.kappa)
+    kappa: float = 1.0      # correlation inflation of the information (see SlamConfig.bearing_corr_length_m)
 
 
 @dataclass
@@ -124,72 +119,23 @@ class LinkThinner:
 
 class LinkCorrelation:
     """How much a link's new bearing counts (``bearing_corr_length_m`` L, ``bearing_corr_frac`` f): its errors
-    persist over metres of travel, so a bearing ``d`` metres after the link's previous one (correlation
-    ``ρ = exp(−d / L)``) counts as 1/κ of an independent one, ``κ = (1 − f) + f·(1 + ρ)/(1 − ρ)``.
-
-    With ``bearing_corr_from_data`` f is at most what the bearings show: the second differences of each link's
-    successive bearings (at most ``_FAST_MAX_GAP_M`` of travel apart, where the geometry is nearly linear) measure
-    the fast, independent part of the error, ``σ_fast = 1.4826·MAD / √6`` pooled over all links in units of each
-    bearing's sigma, and ``f ≤ 1 − σ_fast²``. Independent errors (a simulator's) give σ_fast ≈ 1, hence f = 0: their
-    bearings are not discounted as if correlated (on the heavy-tailed synthetic loop with loose odometry that
-    discount cost 10-30x in pose error). Until ``_FAST_MIN_SAMPLES`` differences are in, f is the configured one.
-    """
+    persist over metres of travel, so a bearing ``d`` metres after the link's previous one counts as 1/κ of an
+    independent one, ``κ = (1 − f) + f·(1 + ρ)/(1 − ρ)``, ``ρ = exp(−d / L)``."""
 
     def __init__(self, cfg: SlamConfig) -> None:
         self.cfg = cfg
-        self._last: dict[tuple[str, str, bool], list[tuple[float, float]]] = {}   # (path m, angle rad), last two
-        self._fast: deque[float] = deque(maxlen=_FAST_SAMPLES)   # |second difference| / (√6 σ)
-        self._frac = cfg.bearing_corr_frac
-        self._slow = 1.0                 # measured slow share of a bearing's variance (1 until measured)
+        self._last_dist_m: dict[tuple[str, str, bool], float] = {}
 
-    def observe(self, link: tuple[str, str, bool], dist_m: float, angle_rad: float, sigma_rad: float) -> float:
-        """Record a link's new bearing (path length ``dist_m``; ``angle_rad`` in a frame that does not turn with
-        the robot: robot-side AoA plus the odometry yaw, or the AP-side AoA; ``sigma_rad`` its sigma) and return
-        its error correlation ρ with the link's previous bearing (0: the first, or ``bearing_corr_length_m`` 0)."""
+    def kappa(self, link: tuple[str, str, bool], dist_m: float) -> float:
+        """Correlation inflation of a link's new bearing at path length ``dist_m`` (1 = independent)."""
         length = self.cfg.bearing_corr_length_m
-        prev = self._last.get(link)
-        rho = 0.0
-        if prev is not None and length > 0:
-            rho = float(np.exp(-max(dist_m - prev[-1][0], 0.0) / length))
-        if (prev is not None and len(prev) == 2 and sigma_rad > 0
-                and max(dist_m - prev[1][0], prev[1][0] - prev[0][0]) <= _FAST_MAX_GAP_M):
-            second = wrap_angle(wrap_angle(angle_rad - prev[1][1]) - wrap_angle(prev[1][1] - prev[0][1]))
-            self._fast.append(abs(float(second)) / (np.sqrt(6.0) * sigma_rad))
-            if len(self._fast) >= _FAST_MIN_SAMPLES and len(self._fast) % _FAST_REFRESH == 0:
-                self._frac, self._slow = self._frac_from_data()
-        self._last[link] = [prev[-1], (dist_m, angle_rad)] if prev else [(dist_m, angle_rad)]
-        return rho
-
-    def _frac_from_data(self) -> tuple[float, float]:
+        last = self._last_dist_m.get(link)
+        self._last_dist_m[link] = dist_m
+        if length <= 0 or last is None:
+            return 1.0
+        rho = float(np.exp(-max(dist_m - last, 0.0) / length))
         f = self.cfg.bearing_corr_frac
-        if not self.cfg.bearing_corr_from_data:
-            return f, 1.0
-        fast = 1.4826 * float(np.median(np.asarray(self._fast)))      # σ_fast / σ (MAD: robust to outliers)
-        slow = max(0.0, 1.0 - fast * fast)
-        return float(min(f, slow)), float(slow)
-
-    def slow_share(self) -> float:
-        """The share of a bearing's variance (in units of its sigma²) that its fast part does not explain,
-        ``1 − σ_fast²`` (1 until measured, or without ``bearing_corr_from_data``): at most this much can be a link
-        bias or a correlated error."""
-        return self._slow
-
-    def frac(self) -> float:
-        """The fraction f of a bearing's error variance counted as correlated (see the class docstring)."""
-        return self._frac
-
-    def kappa(self, rho: float) -> float:
-        """Correlation inflation κ (1 = independent) of a bearing whose error has correlation ``rho`` with its
-        link's previous one, at the fraction f as now estimated."""
-        return corr_kappa(rho, self._frac)
-
-
-def corr_kappa(rho: float, frac: float) -> float:
-    """Correlation inflation ``κ = (1 − f) + f·(1 + ρ)/(1 − ρ)`` (1 = independent) of a bearing whose error has
-    correlation ``rho`` with its link's previous one, ``frac`` (f) of its variance so correlated."""
-    if not rho > 0.0:
-        return 1.0
-    return float(min((1.0 - frac) + frac * (1.0 + rho) / max(1.0 - rho, 1e-12), _MAX_KAPPA))
+        return float(min((1.0 - f) + f * (1.0 + rho) / max(1.0 - rho, 1e-12), _MAX_KAPPA))
 
 
 def make_obs(cfg: SlamConfig, robot_side: bool, k: int, delta: gtsam.Pose2, angle_rad: float, sigma_rad: float,
@@ -243,18 +189,15 @@ def keyframe_measurement(cfg: SlamConfig, ap: ApState, o: Obs, kf: gtsam.Pose2, 
     return meas, float(wrap_angle(meas_t - pred_t)), float(np.sqrt(pred_var))
 
 
-def factor_sigma(cfg: SlamConfig, o: Obs, slow_share: float = 1.0) -> tuple[float, float]:
+def factor_sigma(cfg: SlamConfig, o: Obs) -> tuple[float, float]:
     """(sigma (rad), robust kernel threshold (in units of that sigma)) of the bearing factor of ``o``.
 
     The information is divided by κ (``o.kappa``) while the kernel keeps its threshold at ``robust_k`` per-bearing
     sigmas; with ``link_bias_sigma_rad`` the reported sigma is taken without the link's bias, which the bias state
-    (robot side) or the AP yaw carries -- but no more than the bearings' measured slow share of the variance
-    (``slow_share``, :meth:`LinkCorrelation.slow_share`): bearings whose fast part fills their sigma have no bias to
-    take out, and shrinking them made the AP covariances overconfident.
+    (robot side) or the AP yaw carries.
     """
     root = float(np.sqrt(o.kappa))
     sigma = o.sigma_rad
     if cfg.link_bias_sigma_rad > 0:
-        bias_var = min(cfg.link_bias_sigma_rad ** 2, max(0.0, slow_share) * sigma ** 2)
-        sigma = float(np.sqrt(max(sigma ** 2 - bias_var, 0.25 * sigma ** 2)))
+        sigma = float(np.sqrt(max(sigma ** 2 - cfg.link_bias_sigma_rad ** 2, 0.25 * sigma ** 2)))
     return sigma * root, cfg.robust_k * o.sigma_rad / sigma

@@ -92,9 +92,6 @@ class SlamConfig:
     # robust kernel and the innovation gate keep the per-bearing scale). 0 = every bearing independent
     bearing_corr_length_m: float = 3.3
     bearing_corr_frac: float = 0.5         # f: the fraction of a bearing's error variance that is so correlated
-    # ... at most: f no larger than the bearings' own second differences show (bearings.LinkCorrelation), so
-    # independent errors are not discounted as correlated ones (False: always bearing_corr_frac)
-    bearing_corr_from_data: bool = True
     # a constant bias of each AP's robot-side bearings, estimated as a state with this prior sigma (0 = none). The
     # AP-side bearings' bias is absorbed by the AP's own (unknown) yaw; each bearing's own sigma is then taken
     # without it (sqrt(sigma² − this²), at least sigma / 2)

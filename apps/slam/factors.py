@@ -131,16 +131,12 @@ def sensor_pose_factors(kx: int, kv: int, kc: int, x_lin: gtsam.Pose2, c_lin_rad
     return v_lin, [translation, gtsam.LinearContainerFactor(yaw, lin)]
 
 
-def link_bias_factor(cfg: SlamConfig, prev_key: int | None, key: int, gap_m: float,
-                     prior_sigma_rad: float | None = None) -> gtsam.NonlinearFactor:
-    """The factor on ``key``, the link-bias state of an AP's new pass: its prior ``prior_sigma_rad`` (default
-    ``link_bias_sigma_rad``; at least ``_BIAS_CHAIN_FLOOR_RAD``) on the AP's first pass, else a step of the chain
-    from the previous pass's state ``prev_key``, ``gap_m`` metres of travel before (random walk
-    ``link_bias_walk_rad_per_sqrt_m``, at least ``_BIAS_CHAIN_FLOOR_RAD``)."""
+def link_bias_factor(cfg: SlamConfig, prev_key: int | None, key: int, gap_m: float) -> gtsam.NonlinearFactor:
+    """The factor on ``key``, the link-bias state of an AP's new pass: its prior ``link_bias_sigma_rad`` on the AP's
+    first pass, else a step of the chain from the previous pass's state ``prev_key``, ``gap_m`` metres of travel
+    before (random walk ``link_bias_walk_rad_per_sqrt_m``, at least ``_BIAS_CHAIN_FLOOR_RAD``)."""
     if prev_key is None:
-        prior = cfg.link_bias_sigma_rad if prior_sigma_rad is None else prior_sigma_rad
-        return gtsam.PriorFactorVector(key, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(
-            1, max(float(prior), _BIAS_CHAIN_FLOOR_RAD)))
+        return gtsam.PriorFactorVector(key, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(1, cfg.link_bias_sigma_rad))
     walk = cfg.link_bias_walk_rad_per_sqrt_m ** 2 * gap_m
     return gtsam.BetweenFactorVector(prev_key, key, np.zeros(1), gtsam.noiseModel.Isotropic.Sigma(
         1, float(np.sqrt(walk + _BIAS_CHAIN_FLOOR_RAD ** 2))))

@@ -59,11 +59,8 @@ slam:
   bearing_corr_length_m: 3.3     # errors correlated over this much travel: a link's bearing d m after its previous one
   bearing_corr_frac: 0.5         #   counts 1/k, k = (1-f) + f(1+r)/(1-r), r = exp(-d/L), f = this fraction of the
                                  #   variance (0 = independent bearings)
-  bearing_corr_from_data: true   # ... f at most what the links' own successive bearings show (their second
-                                 #   differences: independent errors, as a simulator's, give f = 0)
   link_bias_sigma_deg: 5.9       # per-AP bias of the robot-side bearings, estimated (prior sigma; 0 = none); the
-                                 #   AP-side bias goes into the AP yaw. With bearing_corr_from_data at most the share
-                                 #   of a bearing's variance its second differences leave unexplained
+                                 #   AP-side bias goes into the AP yaw
   sensor_pose_spacing_m: 2.0     # ... robot-side bearings attach to one "sensor pose" (a variable) per this much travel
   link_bias_walk_rad_per_sqrt_m: 0.0   # ... random walk of that bias from one pass by the AP to the next (0 = constant)
 node:
