@@ -94,3 +94,15 @@ def test_online_snapshot_calibrates_like_the_batch_path():
     raw, cal = late_median(LocalizerConfig(link_bias="none")), late_median(LocalizerConfig())
     assert cal < raw - 0.03, (raw, cal)
     assert OnlineLocalizer(r.aps, "track", LocalizerConfig()).link_bias is None
+
+
+def test_epoch_summary_of_bearings_across_the_branch_cut():
+    """An AP whose bearings straddle +-pi (behind a square array) gets the circular median, not ~0."""
+    r = make_run(0, t_kidnap_s=1e9)
+    cal = LinkBiasCalibrator(r.aps, LocalizerConfig())
+    z = np.array([math.pi - 0.02, -math.pi + 0.01, math.pi - 0.01])
+    cal.add(np.array([0.1, 0.2, 0.3]), np.zeros(3, int), z, np.full(3, 0.1))
+    cal.add(np.array([0.1, 0.2, 0.3]) + 0.001, np.full(3, 1), np.zeros(3), np.full(3, 0.1))
+    cal.add(np.array([0.1, 0.2, 0.3]) + 0.002, np.full(3, 2), np.zeros(3), np.full(3, 0.1))
+    cal.advance(2.0)
+    assert abs(abs(cal._aoa[0][0]) - (math.pi - 0.01)) < 1e-9, cal._aoa[0]

@@ -88,8 +88,9 @@ class LinkBiasCalibrator:
             rows = np.array(self._pending)
             for a in range(n):
                 m = rows[:, 1] == a
-                if m.any():
-                    aoa[a] = float(np.median(rows[m, 2]))
+                if m.any():       # median about the first angle: an AP's bearings may straddle +-pi
+                    z = rows[m, 2]
+                    aoa[a] = float(wrap_angle_array(z[0] + np.median(wrap_angle_array(z - z[0]))))
                     sig[a] = float(np.median(rows[m, 3]))
         if np.isfinite(aoa).sum() >= 3:
             self._t.append(self._epoch_end)
@@ -141,7 +142,6 @@ class LinkBiasCalibrator:
         self.bias_rad, self.bias_sigma_rad = bias, bias_sigma
         self._xy = list(xy)
         self.n_updates += 1
-
 
     def _positions(self, t: np.ndarray, aoa: np.ndarray, sigma: np.ndarray, valid: np.ndarray,
                    xy_prev: np.ndarray) -> np.ndarray:
