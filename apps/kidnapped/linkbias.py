@@ -28,7 +28,7 @@ from wiros.convention import local_bearing, wrap_angle_array
 
 from kidnapped.aps import AccessPoint
 from kidnapped.config import LocalizerConfig
-from kidnapped.snapshot import BearingArrays, _effective_sigma, region_of, snapshot_rows, solve_batch
+from kidnapped.snapshot import BearingArrays, snapshot_rows
 
 #: alternations (positions, then biases) per update; warm-started, so the solution keeps converging over updates
 _ALTERNATIONS = 3
@@ -154,14 +154,8 @@ class LinkBiasCalibrator:
             xy[new] = snapshot_rows(self.aps, t[new], aoa[new], sigma[new], valid[new], cfg).xy
         old = ~new
         if old.any():
-            lo, hi = region_of(self.aps, cfg.region_margin_m)
-            ap_xy = np.array([a.xy_m for a in self.aps], dtype=float)
-            yaw = np.array([a.yaw_rad for a in self.aps], dtype=float)
-            lin = np.broadcast_to(np.array([a.linear for a in self.aps], dtype=bool), aoa[old].shape)
-            s_eff = _effective_sigma(aoa[old], sigma[old], lin, cfg)
-            mirror = np.where(lin, yaw + (np.pi - aoa[old]), yaw + aoa[old]) if cfg.mirror == "mixture" else None
-            xy[old] = solve_batch(np.broadcast_to(ap_xy, aoa[old].shape + (2,)), yaw + aoa[old], s_eff, valid[old],
-                                  xy_prev[old][:, None], lo, hi, replace(cfg, n_iter=_WARM_ITERATIONS), mirror)[0]
+            xy[old] = snapshot_rows(self.aps, t[old], aoa[old], sigma[old], valid[old],
+                                    replace(cfg, n_iter=_WARM_ITERATIONS), starts_xy=xy_prev[old]).xy
         return xy
 
 

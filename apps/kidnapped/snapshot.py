@@ -215,10 +215,12 @@ def _starts(ap_xy_newest, beta_newest, have, lo, hi):
 
 
 def _solve_rows(aps: list[AccessPoint], apk: np.ndarray, aoa: np.ndarray, sigma: np.ndarray, valid: np.ndarray,
-                newest_aoa: np.ndarray, have: np.ndarray, cfg: LocalizerConfig, age: np.ndarray | None = None):
+                newest_aoa: np.ndarray, have: np.ndarray, cfg: LocalizerConfig, age: np.ndarray | None = None,
+                starts: np.ndarray | None = None):
     """The shared core of both snapshot paths. Rows of padded bearings ``apk``/``aoa``/``sigma``/``valid``/``age``
     ``(N, K)`` (AP index, local AoA, 1-sigma, slot used, age in s) and each AP's newest AoA ``newest_aoa (N, A)``
-    (``have`` marks which exist) for the start points. Returns ``xy (N, 2)``, ``cov (N, 2, 2)``, ``cost (N,)``."""
+    (``have`` marks which exist) for the start points, unless ``starts (N, S, 2)`` are given. Returns ``xy (N, 2)``,
+    ``cov (N, 2, 2)``, ``cost (N,)``."""
     lo, hi = region_of(aps, cfg.region_margin_m)
     ap_xy_all = np.array([a.xy_m for a in aps], dtype=float)
     ap_yaw = np.array([a.yaw_rad for a in aps], dtype=float)
@@ -229,8 +231,9 @@ def _solve_rows(aps: list[AccessPoint], apk: np.ndarray, aoa: np.ndarray, sigma:
     if cfg.mirror == "mixture":
         mirror = np.where(lin, ap_yaw[apk] + (np.pi - aoa), beta)
     sigma_eff = _effective_sigma(aoa, sigma, lin, cfg)
-    beta_new = ap_yaw[None, :] + newest_aoa
-    starts = _starts(np.broadcast_to(ap_xy_all, (len(beta_new),) + ap_xy_all.shape), beta_new, have, lo, hi)
+    if starts is None:
+        beta_new = ap_yaw[None, :] + newest_aoa
+        starts = _starts(np.broadcast_to(ap_xy_all, (len(beta_new),) + ap_xy_all.shape), beta_new, have, lo, hi)
     share = None
     if cfg.per_ap_weight == "one":
         # an AP's bearings in the window share one bearing's information: their errors persist for metres
@@ -261,9 +264,11 @@ def snapshot_batch(aps: list[AccessPoint], b: BearingArrays, epochs: np.ndarray,
 
 
 def snapshot_rows(aps: list[AccessPoint], t: np.ndarray, aoa_rad: np.ndarray, sigma_rad: np.ndarray,
-                  valid: np.ndarray, cfg: LocalizerConfig, chunk: int = 4000) -> SnapshotResult:
+                  valid: np.ndarray, cfg: LocalizerConfig, chunk: int = 4000,
+                  starts_xy: np.ndarray | None = None) -> SnapshotResult:
     """Fixes from rows of simultaneous bearings: ``aoa_rad``/``sigma_rad``/``valid`` ``(N, A)``, column ``a`` = AP
-    ``a`` (at most one bearing per AP and row, no hold so no age). Rows with fewer than ``cfg.min_aps`` get NaN."""
+    ``a`` (at most one bearing per AP and row, no hold so no age). Rows with fewer than ``cfg.min_aps`` get NaN.
+    ``starts_xy (N, 2)``: solve each row from this one start (warm start) instead of the multi-start."""
     valid = np.asarray(valid, dtype=bool)
     # padding slots must stay finite: they are masked by ``valid`` but still enter the arithmetic
     aoa = np.where(valid, aoa_rad, 0.0)
@@ -277,7 +282,9 @@ def snapshot_rows(aps: list[AccessPoint], t: np.ndarray, aoa_rad: np.ndarray, si
         if len(rows) == 0:
             continue
         apk = np.broadcast_to(apk_row, (len(rows), len(aps)))
-        p, cov, c = _solve_rows(aps, apk, aoa[rows], sigma[rows], valid[rows], aoa[rows], valid[rows], cfg)
+        starts = None if starts_xy is None else np.asarray(starts_xy, dtype=float)[rows][:, None]
+        p, cov, c = _solve_rows(aps, apk, aoa[rows], sigma[rows], valid[rows], aoa[rows], valid[rows], cfg,
+                                starts=starts)
         out.store(rows, p, cov, c)
     return out
 
