@@ -8,6 +8,7 @@ directory searched when it is absent.
 from __future__ import annotations
 
 import os
+import socket
 from pathlib import Path
 
 import pytest
@@ -32,3 +33,26 @@ def data_file(relative: str) -> Path:
 def shared_data():
     """``shared_data('nexmon/example_4366c0.pcap')`` -> Path, skipping when absent."""
     return data_file
+
+
+@pytest.fixture
+def udp_sockets():
+    """``udp_sockets(addr="127.0.0.1", rx=False, stamps=True)`` -> a bound, non-blocking UDP socket (receivers: 4 MB
+    buffer and, with ``stamps``, kernel receive stamps); all closed after the test."""
+    from wiros.csi.udp_slots import SO_TIMESTAMPNS
+
+    made: list[socket.socket] = []
+
+    def make(addr: str = "127.0.0.1", rx: bool = False, stamps: bool = True) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if rx:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            if stamps:
+                s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        s.bind((addr, 0))
+        s.setblocking(False)
+        made.append(s)
+        return s
+    yield make
+    for s in made:
+        s.close()

@@ -56,29 +56,11 @@ def mutated_stream(seed: int, n_frames: int = 150) -> list[tuple[bytes, str]]:
     return out
 
 
-@pytest.fixture
-def pair():
-    socks = []
-
-    def make(addr: str = ROUTER, rx: bool = False):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if rx:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-            s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-        s.bind((addr, 0))
-        s.setblocking(False)
-        socks.append(s)
-        return s
-    yield make
-    for s in socks:
-        s.close()
-
-
 @pytest.mark.parametrize("stamp", [None, lambda wall: 2.0 * wall - 1e9], ids=["wall", "mapped"])
-def test_drain_gives_the_per_datagram_reads_stamps_and_lengths(pair, stamp):
+def test_drain_gives_the_per_datagram_reads_stamps_and_lengths(udp_sockets, stamp):
     """Each datagram is first peeked as the old per-datagram read did (recvmsg, SO_TIMESTAMPNS parsed in Python),
     then drained: the same source, the same stamp bit for bit, the length capped one past the largest payload."""
-    rx, tx = pair(rx=True), pair()
+    rx, tx = udp_sockets(rx=True), udp_sockets()
     slots = ReceiveSlots(4)
     for size in (274, 1042, 1043, 2000, 5000, 18):
         tx.sendto(bytes(range(256)) * (size // 256) + bytes(size % 256), rx.getsockname())
@@ -104,8 +86,8 @@ def test_stamps_converted_as_python_does():
     assert timespec_s(spec).tolist() == expected
 
 
-def test_drain_stops_at_the_slot_count_and_keeps_the_rest(pair):
-    rx, tx = pair(rx=True), pair()
+def test_drain_stops_at_the_slot_count_and_keeps_the_rest(udp_sockets):
+    rx, tx = udp_sockets(rx=True), udp_sockets()
     for i in range(10):
         tx.sendto(bytes([i]) * 300, rx.getsockname())
     time.sleep(0.01)
@@ -154,7 +136,7 @@ def test_handle_batch_equals_per_datagram_handle(expected):
             many.close()
 
 
-def test_socket_reads_equal_per_datagram_handling_of_what_was_read(pair):
+def test_socket_reads_equal_per_datagram_handling_of_what_was_read(udp_sockets):
     """Through a real socket (small and large wake-ups): ``read`` gives what ``_handle`` gives on the datagrams it
     drained, stamps included."""
     live, reference = _sources(ALL)
@@ -166,7 +148,7 @@ def test_socket_reads_equal_per_datagram_handling_of_what_was_read(pair):
         drained.extend((got.payload(i), got.src[i], float(got.t[i])) for i in range(len(got)))
         return got
     live._slots.drain = recording_drain
-    senders = {ROUTER: pair(ROUTER), FOREIGN: pair(FOREIGN)}
+    senders = {ROUTER: udp_sockets(ROUTER), FOREIGN: udp_sockets(FOREIGN)}
     plan = mutated_stream(7, n_frames=120)
     try:
         frames = []

@@ -10,29 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from wiros.csi.udp_slots import SO_TIMESTAMPNS, ReceiveSlots
+from wiros.csi.udp_slots import ReceiveSlots
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="recvmmsg is Linux only")
 SENDERS = ("127.0.0.1", "127.0.0.3")
-
-
-@pytest.fixture
-def sockets():
-    made: list[socket.socket] = []
-
-    def make(addr: str = "127.0.0.1", rx: bool = False, stamps: bool = True) -> socket.socket:
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if rx:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-            if stamps:
-                s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-        s.bind((addr, 0))
-        s.setblocking(False)
-        made.append(s)
-        return s
-    yield make
-    for s in made:
-        s.close()
 
 
 def _send(txs: list[socket.socket], rxs: list[socket.socket], n: int) -> list[tuple[bytes, str]]:
@@ -55,9 +36,9 @@ def test_linux_drains_with_recvmmsg_by_default():
     assert not ReceiveSlots(4, multi=False).multi
 
 
-def test_recvmmsg_equals_one_read_per_datagram(sockets):
-    rx_multi, rx_each = sockets(rx=True), sockets(rx=True)
-    txs = [sockets(a) for a in SENDERS]
+def test_recvmmsg_equals_one_read_per_datagram(udp_sockets):
+    rx_multi, rx_each = udp_sockets(rx=True), udp_sockets(rx=True)
+    txs = [udp_sockets(a) for a in SENDERS]
     sent = _send(txs, [rx_multi, rx_each], 40)
     before = time.time()
     multi, each = ReceiveSlots(64).drain(rx_multi), ReceiveSlots(64, multi=False).drain(rx_each)
@@ -73,9 +54,9 @@ def test_recvmmsg_equals_one_read_per_datagram(sockets):
 
 
 @pytest.mark.parametrize("multi", [True, False])
-def test_without_kernel_stamps_a_datagram_has_the_time_of_its_read(sockets, multi):
-    rx = sockets(rx=True, stamps=False)
-    _send([sockets()], [rx], 5)
+def test_without_kernel_stamps_a_datagram_has_the_time_of_its_read(udp_sockets, multi):
+    rx = udp_sockets(rx=True, stamps=False)
+    _send([udp_sockets()], [rx], 5)
     before = time.time()
     got = ReceiveSlots(8, multi=multi).drain(rx, stamp=lambda wall: wall + 100.0)
     after = time.time()
@@ -83,17 +64,17 @@ def test_without_kernel_stamps_a_datagram_has_the_time_of_its_read(sockets, mult
     assert np.all((got.t >= before + 100.0) & (got.t <= after + 100.0))
 
 
-def test_recvmmsg_stops_at_the_slot_count_and_keeps_the_rest(sockets):
-    rx = sockets(rx=True)
-    _send([sockets()], [rx], 10)
+def test_recvmmsg_stops_at_the_slot_count_and_keeps_the_rest(udp_sockets):
+    rx = udp_sockets(rx=True)
+    _send([udp_sockets()], [rx], 10)
     slots = ReceiveSlots(4)
     sizes = [len(slots.drain(rx)) for _ in range(4)]
     assert sizes == [4, 4, 2, 0]
 
 
-def test_recvmmsg_mapped_stamps_and_a_closed_socket(sockets):
-    rx = sockets(rx=True)
-    _send([sockets()], [rx], 3)
+def test_recvmmsg_mapped_stamps_and_a_closed_socket(udp_sockets):
+    rx = udp_sockets(rx=True)
+    _send([udp_sockets()], [rx], 3)
     plain = ReceiveSlots(8)
     got = plain.drain(rx, stamp=lambda wall: 2.0 * wall)
     assert len(got) == 3 and np.all(np.abs(got.t / 2.0 - time.time()) < 1.0)
