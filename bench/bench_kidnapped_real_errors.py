@@ -5,11 +5,15 @@ Per seed: snapshot median error (fixes every 0.5 s), track median error (after 5
 model: the fraction of outputs whose reported 2-sigma ellipse (chi-square 2 dof <= 6.18) holds the truth.
 "before" = the former defaults (snapshot from each AP's latest bearing, every bearing weighted as independent;
 track covariance = the smoother's marginal alone); "no link bias" = the defaults without the per-link bias
-calibration (``link_bias: none``); "after" = the current defaults. Bearings are bias-corrected as ``wiros localize``
+calibration (``link_bias: none``); "after" = the current defaults; "odometry" = the defaults with the run's wheel
+odometry given to track mode (``wiros localize --odom``; the packaged odometry sigmas, ~4-10x looser than the
+simulated odometry's); "odometry_sim_sigmas" = the same with the sigmas of the simulated odometry
+(:func:`wiros_slam.synthetic.odometry_config`, derived from its noise model). Bearings are bias-corrected as ``wiros localize``
 does (:func:`kidnapped.linkbias.calibrate_bearings` with the mode's setting). Seeds 0-4 were looked at while
 choosing; 5-9 are held out.
 
     .venv/bin/python bench/bench_kidnapped_real_errors.py [--seeds 10] [--variants before,no_link_bias,after]
+        [--variants after,odometry,odometry_sim_sigmas]
 """
 
 from __future__ import annotations
@@ -24,10 +28,16 @@ from kidnapped.linkbias import calibrate_bearings
 from kidnapped.snapshot import snapshot_batch
 from kidnapped.synthetic import HEAVY_TAILED, make_run
 from kidnapped.track import track_batch
+from wiros.sim.motion import OdometryNoise
+from wiros_slam.synthetic import odometry_config
 
 CHI2_2DOF_2SIGMA = 6.18
 BEFORE = dict(per_ap="latest", per_ap_weight="each", track_cov_floor="none", link_bias="none")
-VARIANTS = {"before": BEFORE, "no_link_bias": dict(link_bias="none"), "after": {}}
+#: the simulated odometry's sigmas: the scene drives 0.5 m/s, odometry every 0.02 s, a keyframe every 0.2 s
+SIM_ODOMETRY = odometry_config(OdometryNoise(), speed_mps=0.5, odom_dt_s=0.02, kf_dist_m=0.1)
+VARIANTS = {"before": BEFORE, "no_link_bias": dict(link_bias="none"), "after": {}, "odometry": {},
+            "odometry_sim_sigmas": SIM_ODOMETRY}
+WITH_ODOMETRY = ("odometry", "odometry_sim_sigmas")
 
 
 def inside_2sigma(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -36,13 +46,14 @@ def inside_2sigma(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return z <= CHI2_2DOF_2SIGMA
 
 
-def run(seed: int, errors: str, cfg: LocalizerConfig) -> dict:
+def run(seed: int, errors: str, cfg: LocalizerConfig, odometry: bool = False) -> dict:
     r = make_run(seed, errors=errors, t_kidnap_s=1e9)
     ep = np.arange(2.0, 120.0, 0.5)
     s = snapshot_batch(r.aps, calibrate_bearings(r.aps, r.bearings, cfg.for_mode("snapshot")), ep, cfg)
     ok = np.isfinite(s.xy[:, 0])
     es = s.xy[ok] - r.truth_xy(ep[ok])
-    tr = track_batch(r.aps, calibrate_bearings(r.aps, r.bearings, cfg.for_mode("track")), cfg)
+    tr = track_batch(r.aps, calibrate_bearings(r.aps, r.bearings, cfg.for_mode("track")), cfg,
+                     r.odom if odometry else None)
     m = tr.t > 5.0
     et = tr.xy[m] - r.truth_xy(tr.t[m])
     return {"bearing_med_deg": float(np.degrees(np.median(r.abs_error_rad))),
@@ -69,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             for seeds, label in ((range(0, min(5, args.seeds)), "0-4"), (range(5, args.seeds), f"5-{args.seeds - 1}")):
                 if not len(seeds):
                     continue
-                res = [run(s, errors, cfg) for s in seeds]
+                res = [run(s, errors, cfg, name in WITH_ODOMETRY) for s in seeds]
                 snap = " ".join(f"{x['snap_med']:.2f}" for x in res)
                 track = " ".join(f"{x['track_med']:.2f}" for x in res)
                 cs = np.mean(np.concatenate([x["snap_in"] for x in res]))

@@ -147,3 +147,139 @@ def test_a_biased_link_does_not_pull_the_fixes():
         m = tr.t > 5.0
         assert np.median(np.linalg.norm(tr.xy[m] - r.truth_xy(tr.t[m]), axis=1)) <= 0.6
         assert tr.lost_times == []
+
+
+def test_track_with_odometry_averages_persistent_errors():
+    """Issue #15, track mode with wheel odometry (kidnapped.track, `wiros localize --odom`): on the real-error model
+    the odometry lets the track average AoA errors that persist for metres. Without odometry the track medians are
+    0.99 / 0.52 / 0.53 m on seeds 0-2 (target <= 0.6 m); with it 0.33 / 0.26 / 0.41 m, no false "lost", and the
+    2-sigma coverage stays in 0.80-0.98+ (the packaged odometry sigmas are looser than this simulated odometry)."""
+    from kidnapped.synthetic import make_run
+
+    cfg = LocalizerConfig()
+    inside = []
+    for seed in (0, 1, 2):
+        r = make_run(seed, errors="wiros_real", t_kidnap_s=1e9)
+        assert r.odom is not None
+        tr = track_batch(r.aps, r.bearings, cfg, r.odom)
+        m = tr.t > 5.0
+        e = tr.xy[m] - r.truth_xy(tr.t[m])
+        assert np.median(np.linalg.norm(e, axis=1)) <= 0.5, seed
+        assert tr.lost_times == [], seed
+        inside.append(_inside_2sigma(e, tr.cov[m]))
+    assert 0.80 <= float(np.mean(np.concatenate(inside))) <= 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_track_with_odometry_still_detects_a_kidnap(seed):
+    """The odometry does not see a teleport (it keeps integrating the wheels): the bearings must still declare the
+    track lost and the track re-start from a snapshot fix, then re-fit the odometry's heading."""
+    from kidnapped.synthetic import make_run
+
+    r = make_run(seed, errors="wiros_real")               # teleported at 60 s
+    assert r.jump_m > 3.0 and r.odom is not None
+    tr = track_batch(r.aps, r.bearings, LocalizerConfig(), r.odom)
+    e = np.linalg.norm(tr.xy - r.truth_xy(tr.t), axis=1)
+    assert not [t for t in tr.lost_times if t < r.t_kidnap_s]
+    lost = [t for t in tr.lost_times if t >= r.t_kidnap_s]
+    assert lost and lost[0] - r.t_kidnap_s <= DETECT_WITHIN_S, tr.lost_times
+    after = tr.t > r.t_kidnap_s + 15.0
+    assert np.median(e[after]) < 0.8                       # measured 0.67 / 0.50 m (without odometry 0.86 / 0.62)
+
+
+def test_odometry_heading_fit_and_interpolation():
+    from kidnapped.track import Odometry, correlated_count, fit_heading
+
+    rng = np.random.default_rng(0)
+    odom_xy = np.c_[np.linspace(0.0, 3.0, 30), 0.5 * np.sin(np.linspace(0.0, 3.0, 30))]
+    phi = math.radians(-130.0)
+    rot = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    fixes = odom_xy @ rot.T + np.array([4.0, 2.0]) + rng.normal(0.0, 0.2, odom_xy.shape)
+    fixes[3] += np.array([6.0, -5.0])                      # one outlying fix
+    got = fit_heading(fixes, odom_xy, 0.2)
+    assert got is not None
+    assert abs(math.remainder(got[0] - phi, 2 * math.pi)) < math.radians(4.0)
+    assert got[1] >= math.radians(5.0)
+    assert fit_heading(fixes, np.zeros_like(odom_xy), 0.2) is None        # no extent: no heading
+    od = Odometry(np.array([0.0, 1.0, 2.0, 10.0]), np.array([[0, 0, 3.0], [1, 0, -3.0], [2, 0, -3.0], [3, 0, 0]]))
+    p = od.at(0.5, max_gap_s=2.0)
+    assert p is not None and p[0] == pytest.approx(0.5)
+    assert abs(math.remainder(p[2] - math.pi, 2 * math.pi)) < 0.2       # yaw interpolated across +-pi
+    assert od.at(-1.0) is None and od.at(11.0) is None and od.at(5.0, max_gap_s=2.0) is None   # outside; a gap
+    assert od.at(0.5) is None and od.at(2.0) is not None    # 1 s between samples is a gap at the default 0.5 s
+    with pytest.raises(ValueError):
+        Odometry(np.zeros(3), np.zeros((2, 3)))
+    assert correlated_count(math.inf, 3.3, 0.5) == 1.0 and correlated_count(0.1, 3.3, 0.0) == 1.0
+    assert correlated_count(0.1, 3.3, 0.5) == pytest.approx(0.5 + 0.5 * (1 + math.exp(-0.1 / 3.3)) /
+                                                            (1 - math.exp(-0.1 / 3.3)))
+
+
+def _export_run(run, out_dir):
+    """A synthetic run as the CLI's inputs: aps.yaml, bearings.csv, odom.csv."""
+    from kidnapped.aps import write_aps
+    from wiros.bearing.io import write_bearings_csv
+    from wiros.bearing.types import Bearing
+    from wiros.poses import write_pose_csv
+
+    write_aps(out_dir / "aps.yaml", run.aps, array="square_0019")
+    b = run.bearings
+    rows = [Bearing(t=float(t), rx_id=run.aps[int(i)].rx_id, txmac="02:00:00:00:00:77", chan=36, bw_mhz=80,
+                    rssi_dbm=-60.0, aoa_rad=float(z), sigma_aoa_rad=float(s))
+            for t, i, z, s in zip(b.t, b.ap_index, b.aoa_rad, b.sigma_rad)]
+    write_bearings_csv(out_dir / "bearings.csv", rows)
+    write_pose_csv(out_dir / "odom.csv", run.odom.t, run.odom.poses)
+
+
+def test_cli_localize_track_with_odometry(tmp_path, capsys):
+    from kidnapped.solver import read_fixes_csv
+    from kidnapped.synthetic import make_run
+    from wiros.cli import main as wiros_main
+
+    run = make_run(0, errors="wiros_real", t_kidnap_s=1e9)
+    _export_run(run, tmp_path)
+    medians = {}
+    for name, extra in (("none", []), ("odom", ["--odom", str(tmp_path / "odom.csv")])):
+        out = tmp_path / f"fixes_{name}.csv"
+        assert wiros_main(["localize", "--aps", str(tmp_path / "aps.yaml"), "--bearings", str(tmp_path / "bearings.csv"),
+                           "--mode", "track", "--out", str(out), *extra]) == 0
+        fixes = read_fixes_csv(out)
+        fixes = fixes[fixes[:, 0] > 5.0]
+        medians[name] = float(np.median(np.linalg.norm(fixes[:, 1:3] - run.truth_xy(fixes[:, 0]), axis=1)))
+    assert "track, odometry" in capsys.readouterr().out
+    assert medians["odom"] <= 0.5 < medians["none"], medians       # measured 0.33 against 0.99 m
+    rc = wiros_main(["localize", "--aps", str(tmp_path / "aps.yaml"), "--bearings", str(tmp_path / "bearings.csv"),
+                     "--mode", "snapshot", "--odom", str(tmp_path / "odom.csv"), "--out", str(tmp_path / "x.csv")])
+    assert rc != 0 and "track mode only" in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_online_localizer_with_odometry_matches_the_batch_track():
+    """The node's streaming front end, fed bearings and odometry interleaved in time as topics would bring them
+    (odometry at 50 Hz, a little behind the bearings), tracks as the batch does; bad odometry is counted."""
+    from kidnapped.online import OnlineLocalizer
+    from kidnapped.synthetic import make_run
+
+    run = make_run(0, errors="wiros_real", duration_s=60.0, t_kidnap_s=1e9)
+    assert run.odom is not None
+    loc = OnlineLocalizer(run.aps, "track")
+    assert not loc.add_odometry(0.0, math.nan, 0.0, 0.0)
+    b, od = run.bearings, run.odom
+    events = sorted([(float(t), 0, i) for i, t in enumerate(b.t)] + [(float(t) + 0.03, 1, i) for i, t in enumerate(od.t)])
+    outs = []
+    for _, kind, i in events:
+        if kind == 0:
+            loc.add(float(b.t[i]), run.aps[int(b.ap_index[i])].rx_id, float(b.aoa_rad[i]), float(b.sigma_rad[i]))
+            outs.extend(loc.advance())
+        else:
+            loc.add_odometry(float(od.t[i]), *map(float, od.poses[i]))
+    assert not loc.add_odometry(1.0, 0.0, 0.0, 0.0)        # older than the last: counted
+    assert loc.n_odom_bad == 2
+    assert loc.tracker is not None and loc.tracker.odom_mode and loc.tracker.n_odom_gaps == 0
+    t = np.array([o.t for o in outs])
+    xy = np.array([o.xy for o in outs])
+    m = t > 5.0
+    online = float(np.median(np.linalg.norm(xy[m] - run.truth_xy(t[m]), axis=1)))
+    batch = track_batch(run.aps, b, LocalizerConfig(), od)
+    mb = batch.t > 5.0
+    offline = float(np.median(np.linalg.norm(batch.xy[mb] - run.truth_xy(batch.t[mb]), axis=1)))
+    assert online <= 0.5 and abs(online - offline) < 0.1, (online, offline)

@@ -43,6 +43,18 @@ class LocalizerConfig:
     adaptive_window: int = 300
     track_cov_floor: str = "snapshot"
     track_per_ap: str = "latest"
+    # track mode with wheel odometry (used when odometry is given; kidnapped.track "Odometry")
+    track_odometry: str = "auto"
+    odom_lag_s: float = 20.0
+    odom_sigma_xy_per_m: float = 0.05
+    odom_sigma_yaw_per_rad: float = 0.02
+    odom_sigma_yaw_per_m: float = 0.005
+    odom_sigma_min_xy_m: float = 0.005
+    odom_sigma_min_yaw_rad: float = 0.002
+    odom_robust_k: float = 1.5
+    odom_heading_extent_m: float = 1.0
+    bearing_corr_length_m: float = 3.3
+    bearing_corr_frac: float = 0.5
     # per-link bias calibration (kidnapped.linkbias)
     link_bias: str = "calibrate"
     track_link_bias: str = "none"
@@ -76,6 +88,17 @@ class LocalizerConfig:
                 raise ParameterError(f"{name} must be positive, got {getattr(self, name)!r}")
         if self.link_bias_min_epochs < 3:
             raise ParameterError(f"link_bias_min_epochs must be >= 3, got {self.link_bias_min_epochs!r}")
+        if self.track_odometry not in ("auto", "none"):
+            raise ParameterError(f"track_odometry must be auto or none, got {self.track_odometry!r}")
+        for name in ("odom_lag_s", "odom_sigma_xy_per_m", "odom_sigma_min_xy_m", "odom_sigma_min_yaw_rad",
+                     "odom_robust_k", "odom_heading_extent_m", "bearing_corr_length_m"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("odom_sigma_yaw_per_rad", "odom_sigma_yaw_per_m"):
+            if not getattr(self, name) >= 0:
+                raise ParameterError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.bearing_corr_frac <= 1.0:
+            raise ParameterError(f"bearing_corr_frac must be in [0, 1], got {self.bearing_corr_frac!r}")
         if self.mirror not in ("none", "mixture"):
             raise ParameterError(f"mirror must be none or mixture, got {self.mirror!r}")
         for name in ("window_s", "robust_k", "track_robust_k", "keyframe_s", "lag_s", "walk_sigma_m_rts", "gate_sigmas"):

@@ -5,7 +5,8 @@ In: rf_msgs/BearingEstimate on ``node.bearing_topics`` and, as a fallback, upstr
 Out: geometry_msgs/PoseWithCovarianceStamped on ``node.pose_topic`` (default ``initialpose``, frame ``node.frame_id``:
 what AMCL / Nav2 take as an initial pose; x/y covariance from the solver, yaw unobservable from AP-side bearings so
 its variance is π², z/roll/pitch 1e6) and std_msgs/String on ``node.status_topic``: ``waiting`` | ``tracking`` |
-``lost``, published on every change and every ``node.status_period_s``.
+``lost``, published on every change and every ``node.status_period_s``. Optional nav_msgs/Odometry on
+``node.odom_topic`` (empty: none): track mode then joins its keyframes by the wheel odometry (kidnapped.track).
 Parameters: wiros/config/localizer.yaml (``config_file``), each key overridable as ``localizer.<key>`` /
 ``node.<key>``. Time is taken from the bearing stamps (so bag playback works).
 """
@@ -25,7 +26,7 @@ DEFAULT_CONFIG = config_path("localizer.yaml")
 NODE_DEFAULTS: dict[str, Any] = {
     "mode": "track", "robot_id": "", "aps_file": "", "bearing_topics": ["/bearing_estimate"],
     "upstream_bearing_topics": [""], "default_sigma_deg": 7.0, "pose_topic": "initialpose",
-    "status_topic": "~/status", "frame_id": "map", "status_period_s": 1.0,
+    "status_topic": "~/status", "frame_id": "map", "status_period_s": 1.0, "odom_topic": "",
 }
 
 
@@ -50,8 +51,9 @@ def pose_msg_fields(xy, cov) -> tuple[list[float], list[float]]:
 
 def main(argv: list[str] | None = None) -> int:
     from geometry_msgs.msg import PoseWithCovarianceStamped
+    from nav_msgs.msg import Odometry as OdometryMsg
     from wiros.ros.convert import (BearingMessageError, bearing_from_estimate_msg, bearing_from_upstream_msg,
-                                   set_yaw, time_to_msg)
+                                   set_yaw, time_from_msg, time_to_msg, yaw_from_quaternion)
     from wiros.ros.runtime import run_node
     from rclpy.node import Node
     from rf_msgs.msg import Bearing as UpstreamBearing
@@ -87,10 +89,12 @@ def main(argv: list[str] | None = None) -> int:
                 self.create_subscription(BearingEstimate, topic, self.on_estimate, 500)
             for topic in up:
                 self.create_subscription(UpstreamBearing, topic, self.on_upstream, 500)
+            if node_d["odom_topic"]:
+                self.create_subscription(OdometryMsg, node_d["odom_topic"], self.on_odom, 50)
             self.last_status: str | None = None
             self.create_timer(float(node_d["status_period_s"]), self.publish_status)
             self.get_logger().info(f"{NODE_NAME}: {node_d['mode']} mode, {len(self.aps)} APs, bearings {topics}, "
-                                   f"upstream {up} -> {node_d['pose_topic']}")
+                                   f"upstream {up}, odometry {node_d['odom_topic'] or 'none'} -> {node_d['pose_topic']}")
 
         def _mine(self, txmac: str) -> bool:
             if self.robot is None or txmac == self.robot:
@@ -103,6 +107,11 @@ def main(argv: list[str] | None = None) -> int:
             if self._mine(b.txmac):
                 self.loc.add(b.t, b.rx_id, b.aoa_rad, b.sigma_aoa_rad, b.seq)
                 self.step()
+
+        def on_odom(self, msg: Any) -> None:
+            p = msg.pose.pose
+            self.loc.add_odometry(time_from_msg(msg.header.stamp), p.position.x, p.position.y,
+                                  yaw_from_quaternion(p.orientation))
 
         def on_upstream(self, msg: Any) -> None:
             try:

@@ -6,7 +6,9 @@ repeats (the same AP re-sending the same source frame's estimate: equal ``seq`` 
 keyframe runs the same code as the batch CLI: a snapshot fix (:func:`kidnapped.snapshot.snapshot_batch` on the recent
 window, its bearings corrected by the per-link bias calibrated so far, :class:`kidnapped.linkbias.LinkBiasCalibrator`,
 when the mode's ``link_bias`` says so) and, in track mode, :class:`kidnapped.track.TrackLocalizer`. Outputs are :class:`Output` rows, each keyframe
-at most once (track mode: its smoothed estimate ``output_lag_s`` later).
+at most once (track mode: its smoothed estimate ``output_lag_s`` later). Wheel odometry (:meth:`OnlineLocalizer.add_odometry`)
+joins track mode's keyframes (:mod:`kidnapped.track`); once any came, a keyframe waits until the odometry covers it,
+for at most ``ODOM_WAIT_S`` of newer bearings (then it coasts).
 """
 
 from __future__ import annotations
@@ -22,9 +24,13 @@ from kidnapped.aps import AccessPoint
 from kidnapped.config import LocalizerConfig
 from kidnapped.linkbias import LinkBiasCalibrator
 from kidnapped.snapshot import BearingArrays, snapshot_batch
-from kidnapped.track import TrackLocalizer
+from kidnapped.track import Odometry, TrackLocalizer
 
 STATUSES = ("waiting", "tracking", "lost")
+#: how far (s) the bearings may run ahead of the odometry before a keyframe closes without it
+ODOM_WAIT_S = 0.5
+#: odometry kept (s)
+ODOM_HISTORY_S = 30.0
 
 
 @dataclass
@@ -56,6 +62,24 @@ class OnlineLocalizer:
         self.last_out_t = -math.inf
         self.status = "waiting"
         self.n_repeats = self.n_unknown_rx = self.n_bad = self.n_late = 0
+        self.odom: deque = deque()                # (t, x, y, yaw), time order
+        self.n_odom_bad = 0
+
+    def add_odometry(self, t: float, x: float, y: float, yaw: float) -> bool:
+        """Queue one odometry pose (odometry frame); False (and counted) if not finite or older than the last."""
+        if not all(map(math.isfinite, (t, x, y, yaw))) or (self.odom and t < self.odom[-1][0]):
+            self.n_odom_bad += 1
+            return False
+        self.odom.append((float(t), float(x), float(y), float(yaw)))
+        while self.odom and self.odom[0][0] < t - ODOM_HISTORY_S:
+            self.odom.popleft()
+        return True
+
+    def _odom_at(self, t: float) -> np.ndarray | None:
+        if not self.odom:
+            return None
+        arr = np.array(self.odom, dtype=float)
+        return Odometry(arr[:, 0], arr[:, 1:4]).at(t)
 
     def add(self, t: float, rx_id: str, aoa_rad: float, sigma_rad: float, seq: int | None = None) -> bool:
         """Queue one AP-side bearing; False (and counted) if dropped."""
@@ -95,6 +119,9 @@ class OnlineLocalizer:
         cfg = self.cfg
         while self.next_kf is not None and self.next_kf + cfg.keyframe_s <= self.newest_t:
             t = self.next_kf
+            if self.tracker is not None and self.odom and self.odom[-1][0] < t \
+                    and self.newest_t - t < ODOM_WAIT_S + cfg.keyframe_s:
+                break                             # the odometry has not reached this keyframe yet
             self.next_kf += cfg.keyframe_s
             while self.buf and self.buf[0][0] < t - max(cfg.window_s, cfg.keyframe_s) - 1.0:
                 self.buf.popleft()
@@ -117,7 +144,7 @@ class OnlineLocalizer:
             new = b.t > t - cfg.keyframe_s
             self.tracker.add_keyframe(t, b.ap_index[new], b.aoa_rad[new], b.sigma_rad[new],
                                       snap.xy[0] if ok else None, float(snap.sigma_xy[0]),
-                                      snap.cov[0] if ok else None)
+                                      snap.cov[0] if ok else None, self._odom_at(t))
             if self.tracker.lost:
                 if self.status == "tracking":
                     self.status = "lost"

@@ -28,7 +28,7 @@ from kidnapped.associate import ap_side, associate, resolve_mode, transmission_a
 from kidnapped.config import LocalizerConfig
 from kidnapped.linkbias import calibrate_bearings
 from kidnapped.snapshot import BearingArrays, snapshot_batch, snapshot_rows
-from kidnapped.track import track_batch
+from kidnapped.track import Odometry, track_batch
 
 MODES = ("snapshot", "track")
 FIX_COLUMNS = ("t", "x", "y", "yaw", "sigma_xy", "cov_xx", "cov_xy", "cov_yy", "txmac", "n_aps")
@@ -128,10 +128,12 @@ def _no_fix_reason(aps, bearings, robot_id, association, groups, cfg: LocalizerC
 
 def localize_report(aps: list[AccessPoint], bearings: list[Bearing], mode: str = "snapshot",
                     robot_id: str | None = None, config: LocalizerConfig | None = None,
-                    association: str = "auto") -> LocalizeReport:
+                    association: str = "auto", odom: Odometry | None = None) -> LocalizeReport:
     """:func:`localize` with a report of the association used, the number of groups and, without fixes, why."""
     if mode not in MODES:
         raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
+    if odom is not None and mode != "track":
+        raise ParameterError("odometry is used by track mode only (snapshot fixes are independent of the motion)")
     cfg = config or LocalizerConfig()
     if mode == "track":
         if association == "seq":
@@ -151,7 +153,7 @@ def localize_report(aps: list[AccessPoint], bearings: list[Bearing], mode: str =
             r = snapshot_batch(aps, b, np.unique(b.t), cfg)
             t, xy, cov, n_aps = r.t, r.xy, r.cov, r.n_aps
         else:
-            tr = track_batch(aps, b, cfg)
+            tr = track_batch(aps, b, cfg, odom)
             t, xy, cov, n_aps = tr.t, tr.xy, tr.cov.reshape(-1, 2, 2), np.zeros(len(tr.t), dtype=int)
         macs = {robot_id.lower()} if robot_id else {bb.txmac.lower() for _, bb in ap_side(bearings, aps)}
         txmacs = np.full(len(t), next(iter(macs)) if len(macs) == 1 else "", dtype=object)
@@ -167,11 +169,13 @@ def localize_report(aps: list[AccessPoint], bearings: list[Bearing], mode: str =
 
 
 def localize(aps: list[AccessPoint], bearings: list[Bearing], mode: str = "snapshot", robot_id: str | None = None,
-             config: LocalizerConfig | None = None, association: str = "auto") -> list[Fix]:
+             config: LocalizerConfig | None = None, association: str = "auto",
+             odom: Odometry | None = None) -> list[Fix]:
     """Fixes from bearings. Snapshot: one per AP-side bearing epoch (``association="time"``) or per transmission
     (``"seq"``) with >= ``min_aps`` APs; ``"auto"`` picks ``seq`` when the routers share sequence numbers (see
-    :mod:`kidnapped.associate`). Track: one per keyframe once initialised (always time-associated)."""
-    return localize_report(aps, bearings, mode, robot_id, config, association).fixes
+    :mod:`kidnapped.associate`). Track: one per keyframe once initialised (always time-associated), with the wheel
+    ``odom`` when given (see :mod:`kidnapped.track`)."""
+    return localize_report(aps, bearings, mode, robot_id, config, association, odom).fixes
 
 
 @dataclass

@@ -25,11 +25,12 @@ import numpy as np
 
 from wiros.convention import local_bearing, wrap_angle
 from wiros.errors import ParameterError
-from wiros.sim.motion import waypoint_trajectory
+from wiros.sim.motion import OdometryNoise, kidnapped, odometry, waypoint_trajectory
 from wiros.sim.scene import Scene
 
 from .aps import AccessPoint
 from .snapshot import BearingArrays
+from .track import Odometry
 
 HEAVY_TAILED = "heavy_tailed"
 
@@ -44,6 +45,7 @@ class KidnapRun:
     t_kidnap_s: float
     jump_m: float
     abs_error_rad: np.ndarray          # |measured - true| of every bearing, in the order of ``bearings``
+    odom: Odometry | None = None       # wheel odometry (blind to the teleport), 20 Hz, from ``odometry_noise``
 
 
 def _heavy_tailed_errors(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -55,9 +57,11 @@ def _heavy_tailed_errors(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def make_run(seed: int, *, errors: object = HEAVY_TAILED, duration_s: float = 120.0, t_kidnap_s: float = 60.0,
-             rate_hz: float = 20.0, scene: str | Path = "kidnapped") -> KidnapRun:
+             rate_hz: float = 20.0, scene: str | Path = "kidnapped",
+             odometry_noise: OdometryNoise | None = OdometryNoise()) -> KidnapRun:
     """Drive the scene's loop for ``duration_s``; from ``t_kidnap_s`` on the robot is where it would have been
-    half a loop later (a teleport of several metres). ``t_kidnap_s >= duration_s``: no kidnap."""
+    half a loop later (a teleport of several metres). ``t_kidnap_s >= duration_s``: no kidnap. The odometry
+    (``odometry_noise``; None: none) has its own random stream, so the bearings do not depend on it."""
     sc = Scene.load(scene)
     spec = sc.robots[0].trajectory
     if spec is None:
@@ -100,7 +104,13 @@ def make_run(seed: int, *, errors: object = HEAVY_TAILED, duration_s: float = 12
     arr = arr[np.argsort(arr[:, 0], kind="stable")]
     b = BearingArrays(arr[:, 0], arr[:, 1].astype(int), arr[:, 2], arr[:, 3])
     jump_m = float(np.linalg.norm(traj.pose_at(t_kidnap_s + shift_s)[:2] - traj.pose_at(t_kidnap_s)[:2]))
-    return KidnapRun(aps, b, truth_xy, t_kidnap_s, jump_m, arr[:, 4])
+    odom = None
+    if odometry_noise is not None:
+        wheels = traj if t_kidnap_s >= duration_s else kidnapped(traj, t_kidnap_s, to_time_s=t_kidnap_s + shift_s)[1]
+        path = odometry(wheels, odometry_noise, np.random.default_rng([seed, zlib.crc32(b"odometry")]))
+        keep = path.t <= duration_s + 1.0
+        odom = Odometry(path.t[keep], path.poses[keep])
+    return KidnapRun(aps, b, truth_xy, t_kidnap_s, jump_m, arr[:, 4], odom)
 
 
 __all__ = ["HEAVY_TAILED", "KidnapRun", "make_run"]

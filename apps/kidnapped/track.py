@@ -14,6 +14,17 @@ degrees is the dominant systematic error at 5-10 m range); every new AP-side bea
 so they are never marginalised). The reported fix of keyframe ``k`` is its smoothed estimate ``output_lag_s`` later
 (0 = causal/filtered), stamped with the keyframe's own time.
 
+**Odometry** (``track_odometry: auto`` and odometry given, :class:`Odometry`): once a segment's path spans
+``odom_heading_extent_m`` (RMS radius), the heading of the odometry frame in the map is fitted (the rotation of the
+odometry path onto the segment's snapshot fixes, robustly) and the segment is re-seeded at the track's estimate with
+``Pose2`` keyframes joined by ``BetweenFactorPose2`` odometry edges (sigmas ``odom_sigma_*``, as the SLAM back end's),
+over a longer window (``odom_lag_s``). Real AoA errors persist for metres of travel, so within a keyframe an AP's
+bearings are one measurement (their median), and it counts ``1/κ`` of an independent one, κ from the distance the
+odometry travelled since that AP's previous one (``bearing_corr_length_m`` / ``bearing_corr_frac``, the real-error
+model's slow part, as in the SLAM back end); the gate still tests each bearing. The reported covariance is then the
+smoother's (the correlation is modelled; no snapshot floor). Without odometry, or before the heading is known, the
+motion prior above. A keyframe without odometry coasts on the random walk (counted in ``n_odom_gaps``).
+
 Outlier gating: a bearing whose residual against the predicted position exceeds ``gate_sigmas`` times its predicted
 spread is not added (counted in ``n_gated``). Lost rule (kidnap detection): when the inlier fraction over the last
 ``lost_window_s`` drops below ``lost_inlier_fraction`` (robust residuals blew up), or a snapshot fix computed from the
@@ -39,6 +50,66 @@ from kidnapped.snapshot import BearingArrays, _effective_sigma, snapshot_batch
 
 #: extra yaw sigma added to a carried-over AP yaw estimate at a re-start (a wrong calibration must stay correctable)
 _YAW_CARRY_INFLATION_RAD = math.radians(1.0)
+#: fewest fixes (keyframes) a heading fit of the odometry frame uses
+_HEADING_MIN_PAIRS = 10
+#: floor of the fitted heading's sigma (rad)
+_HEADING_SIGMA_MIN_RAD = math.radians(5.0)
+#: an odometry gap's coasting edge: yaw sigma = this turn rate (rad/s) x the keyframe interval
+_GAP_YAW_RATE_RAD_S = 1.0
+
+
+@dataclass
+class Odometry:
+    """Wheel odometry: stamps ``t`` (s, increasing) and poses (N, 3) x, y, yaw (m, m, rad) in the odometry frame."""
+
+    t: np.ndarray
+    poses: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.t = np.asarray(self.t, dtype=float).reshape(-1)
+        self.poses = np.asarray(self.poses, dtype=float).reshape(-1, 3)
+        if len(self.t) != len(self.poses):
+            raise ValueError(f"odometry: {len(self.t)} stamps for {len(self.poses)} poses")
+        self._yaw = np.unwrap(self.poses[:, 2]) if len(self.t) else np.zeros(0)
+
+    def at(self, t: float, max_gap_s: float = 0.5) -> np.ndarray | None:
+        """The pose at ``t``, linearly interpolated; None outside the stamps or across a gap over ``max_gap_s``."""
+        if len(self.t) == 0 or not self.t[0] <= t <= self.t[-1]:
+            return None
+        j = int(np.searchsorted(self.t, t, side="left"))
+        if j > 0 and self.t[j] - self.t[j - 1] > max_gap_s and self.t[j] != t:
+            return None
+        return np.array([np.interp(t, self.t, self.poses[:, 0]), np.interp(t, self.t, self.poses[:, 1]),
+                         math.remainder(float(np.interp(t, self.t, self._yaw)), 2 * math.pi)])
+
+
+def fit_heading(map_xy: np.ndarray, odom_xy: np.ndarray, sigma_m: float) -> tuple[float, float] | None:
+    """The rotation (rad) that maps the odometry path ``odom_xy`` (N, 2) onto the fixes ``map_xy`` (Procrustes,
+    one Cauchy re-weighting against outlying fixes) and its sigma; None when the path has no extent."""
+    o = odom_xy - odom_xy.mean(axis=0)
+    extent = float(np.sqrt(np.mean(np.sum(o**2, axis=1))))
+    if extent <= 0:
+        return None
+    w = np.ones(len(o))
+    for _ in range(2):
+        m = map_xy - np.average(map_xy, axis=0, weights=w)
+        o = odom_xy - np.average(odom_xy, axis=0, weights=w)
+        phi = math.atan2(float(np.sum(w * (o[:, 0] * m[:, 1] - o[:, 1] * m[:, 0]))),
+                         float(np.sum(w * (o[:, 0] * m[:, 0] + o[:, 1] * m[:, 1]))))
+        c, si = math.cos(phi), math.sin(phi)
+        res = np.hypot(m[:, 0] - (c * o[:, 0] - si * o[:, 1]), m[:, 1] - (si * o[:, 0] + c * o[:, 1]))
+        scale = max(1.4826 * float(np.median(res)), 1e-3)
+        w = 1.0 / (1.0 + (res / (2.0 * scale)) ** 2)
+    return phi, max(sigma_m / extent, _HEADING_SIGMA_MIN_RAD)
+
+
+def correlated_count(d_m: float, length_m: float, frac: float) -> float:
+    """κ: a measurement ``d_m`` of travel after the previous one of the same link counts 1/κ of an independent one,
+    when a share ``frac`` of its error variance is correlated as exp(−d / length_m) (the rest independent)."""
+    if not math.isfinite(d_m) or frac <= 0:
+        return 1.0
+    rho = math.exp(-max(d_m, 1e-3) / length_m)
+    return (1.0 - frac) + frac * (1.0 + rho) / (1.0 - rho)
 
 
 @dataclass
@@ -94,6 +165,14 @@ class TrackLocalizer:
         self.ap_yaw_sigma = np.full(len(aps), max(math.radians(cfg.ap_yaw_sigma_deg), 1e-6))
         # per-AP whitened innovations |res| / sigma, for the adaptive noise scale (also carried across re-starts)
         self.innov: list[deque] = [deque(maxlen=max(cfg.adaptive_window, 1)) for _ in aps]
+        self._yaw_at_start = (self.ap_yaw.copy(), self.ap_yaw_sigma.copy())
+        # odometry (see the module docs): the segment's keyframes are Pose2 when odom_mode
+        self.odom_mode = False
+        self.odom_prev: np.ndarray | None = None         # odometry pose at the previous keyframe
+        self.odom_dist_m = 0.0                           # distance the odometry travelled (m)
+        self.ap_last_dist_m = np.full(len(aps), -math.inf)
+        self.heading_pairs: list[tuple[np.ndarray, np.ndarray, float]] = []   # (fix xy, odometry xy, fix sigma)
+        self.n_odom_gaps = 0
 
     def noise_scale(self, ap: int) -> float:
         """Robust scale (1.4826·MAD about 0) of AP ``ap``'s recent whitened innovations, clipped to [0.5, 4];
@@ -110,12 +189,37 @@ class TrackLocalizer:
     def cv(self) -> bool:
         return self.cfg.motion == "constant_velocity"
 
-    def _reset(self, t: float, xy: np.ndarray, sigma_m: float) -> None:
+    @property
+    def window_s(self) -> float:
+        """The smoother's lag (s) in the current segment."""
+        return self.cfg.odom_lag_s if self.odom_mode else self.cfg.lag_s
+
+    def _xy(self, est: gtsam.Values, k: int) -> np.ndarray:
+        return np.asarray(est.atPose2(X(k)).translation() if self.odom_mode else est.atPoint2(X(k)), dtype=float)
+
+    def _xy_cov(self, est: gtsam.Values, k: int) -> np.ndarray:
+        """Keyframe ``k``'s 2x2 position marginal in the map frame (a Pose2's is in its body frame)."""
+        cov = np.asarray(self.smoother.marginalCovariance(X(k)))
+        if not self.odom_mode:
+            return cov
+        yaw = est.atPose2(X(k)).theta()
+        rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+        return rot @ cov[:2, :2] @ rot.T
+
+    def _reset(self, t: float, xy: np.ndarray, sigma_m: float, yaw: float | None = None,
+               yaw_sigma: float = math.pi, odom_pose: np.ndarray | None = None) -> None:
+        """Start a segment at ``xy``; with ``yaw`` (the robot's map heading) and ``odom_pose`` an odometry one."""
         cfg = self.cfg
+        self.odom_mode = yaw is not None and odom_pose is not None
+        self.odom_prev = odom_pose if self.odom_mode else None
+        if not self.odom_mode:     # the AP yaws a motion-prior segment starts from (see _try_odometry)
+            self._yaw_at_start = (self.ap_yaw.copy(), self.ap_yaw_sigma.copy())
+        self.ap_last_dist_m[:] = -math.inf
+        self.heading_pairs.clear()
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(0.01)
         params.relinearizeSkip = 1
-        self.smoother = gtsam.IncrementalFixedLagSmoother(cfg.lag_s, params)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.window_s, params)
         self.t0 = t
         self.k += 1
         self.k_first = self.k
@@ -126,10 +230,17 @@ class TrackLocalizer:
             sig = np.array([1e-4, 1e-4, float(self.ap_yaw_sigma[i])])
             graph.add(gtsam.PriorFactorPose2(A(i), pose, gtsam.noiseModel.Diagonal.Sigmas(sig)))
             values.insert(A(i), pose)
-        graph.add(gtsam.PriorFactorPoint2(X(self.k), xy, gtsam.noiseModel.Isotropic.Sigma(2, max(sigma_m, 0.5))))
-        values.insert(X(self.k), np.asarray(xy, float))
+        if self.odom_mode:
+            assert yaw is not None
+            pose = gtsam.Pose2(float(xy[0]), float(xy[1]), float(yaw))
+            sig = np.array([max(sigma_m, 0.5), max(sigma_m, 0.5), yaw_sigma])
+            graph.add(gtsam.PriorFactorPose2(X(self.k), pose, gtsam.noiseModel.Diagonal.Sigmas(sig)))
+            values.insert(X(self.k), pose)
+        else:
+            graph.add(gtsam.PriorFactorPoint2(X(self.k), xy, gtsam.noiseModel.Isotropic.Sigma(2, max(sigma_m, 0.5))))
+            values.insert(X(self.k), np.asarray(xy, float))
         keys = [X(self.k)]
-        if self.cv:
+        if self.cv and not self.odom_mode:
             graph.add(gtsam.PriorFactorPoint2(V(self.k), np.zeros(2),
                                               gtsam.noiseModel.Isotropic.Sigma(2, max(cfg.speed_prior_m_s, 1e-3))))
             values.insert(V(self.k), np.zeros(2))
@@ -153,16 +264,16 @@ class TrackLocalizer:
         try:
             self.smoother.update(graph, values, stamps)
             est = self.smoother.calculateEstimate()
-            cov = np.asarray(self.smoother.marginalCovariance(X(self.k)))
+            cov = self._xy_cov(est, self.k)
         except RuntimeError:
             self.n_solver_failures += 1
             return False
         self.est = est
-        self.xy = np.asarray(est.atPoint2(X(self.k)))
+        self.xy = self._xy(est, self.k)
         self.cov = cov
         self.kf.append((t, self.k))
         self.cov_floor[self.k] = self._floor
-        while self.kf and self.kf[0][0] < t - 0.9 * self.cfg.lag_s:
+        while self.kf and self.kf[0][0] < t - 0.9 * self.window_s:
             self.cov_floor.pop(self.kf.popleft()[1], None)
         return True
 
@@ -174,7 +285,7 @@ class TrackLocalizer:
         k = self.k if k is None else k
         base = self.cov if cov is None else cov
         assert base is not None, "no covariance before the first keyframe"
-        if self.cfg.track_cov_floor != "snapshot":
+        if self.cfg.track_cov_floor != "snapshot" or self.odom_mode:   # odometry: correlation is modelled
             return base
         return base + self.cov_floor.get(k, self._floor)
 
@@ -205,24 +316,30 @@ class TrackLocalizer:
         if k == self.k:
             return t_k, self.xy, self.reported_cov()
         try:
-            return t_k, np.asarray(self.est.atPoint2(X(k))), \
-                self.reported_cov(k, np.asarray(self.smoother.marginalCovariance(X(k))))
+            return t_k, self._xy(self.est, k), self.reported_cov(k, self._xy_cov(self.est, k))
         except RuntimeError:
             return t_k, self.xy, self.reported_cov()
 
     def add_keyframe(self, t: float, ap_index: np.ndarray, aoa_rad: np.ndarray, sigma_rad: np.ndarray,
                      snapshot_xy: np.ndarray | None, snapshot_sigma: float,
-                     snapshot_cov: np.ndarray | None = None) -> None:
+                     snapshot_cov: np.ndarray | None = None, odom_pose: np.ndarray | None = None) -> None:
         """Close the keyframe at ``t`` with its new bearings; ``snapshot_xy`` is the snapshot fix at ``t`` (or None),
-        ``snapshot_cov`` its covariance (kept as the floor of the reported covariance, see :meth:`reported_cov`)."""
+        ``snapshot_cov`` its covariance (kept as the floor of the reported covariance, see :meth:`reported_cov`),
+        ``odom_pose`` the odometry's (x, y, yaw) at ``t`` (or None; see the module docs)."""
         cfg = self.cfg
+        if cfg.track_odometry == "none" or (odom_pose is not None and not np.all(np.isfinite(odom_pose))):
+            odom_pose = None
+        snap_ok = snapshot_xy is not None and bool(np.all(np.isfinite(snapshot_xy)))
         if snapshot_cov is not None and np.all(np.isfinite(snapshot_cov)):
             self._floor = np.asarray(snapshot_cov, dtype=float)
         if self.lost:
-            if snapshot_xy is not None and np.all(np.isfinite(snapshot_xy)):
+            if snap_ok:
+                assert snapshot_xy is not None
                 if self.t_last is not None:
                     self.reinit_times.append(t)
                 self._reset(t, snapshot_xy, snapshot_sigma)
+                if not self.lost and odom_pose is not None:
+                    self.heading_pairs.append((np.asarray(snapshot_xy, float), odom_pose[:2].copy(), snapshot_sigma))
             return
         assert self.t_last is not None and self.xy is not None and self.cov is not None   # set by _reset
         dt = max(t - self.t_last, 1e-3)
@@ -232,7 +349,26 @@ class TrackLocalizer:
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         walk = cfg.walk_sigma_m_rts * math.sqrt(dt)
         keys = [key]
-        if self.cv:
+        odom_step_m = 0.0
+        if self.odom_mode:
+            if odom_pose is not None and self.odom_prev is not None:
+                delta = gtsam.Pose2(*self.odom_prev).between(gtsam.Pose2(*odom_pose))
+                odom_step_m = math.hypot(delta.x(), delta.y())
+                sxy = max(cfg.odom_sigma_xy_per_m * odom_step_m, cfg.odom_sigma_min_xy_m)
+                syaw = max(cfg.odom_sigma_yaw_per_rad * abs(delta.theta()) + cfg.odom_sigma_yaw_per_m * odom_step_m,
+                           cfg.odom_sigma_min_yaw_rad)
+                sigmas = np.array([sxy, sxy, syaw])
+            else:                                          # an odometry gap: coast on the random walk
+                self.n_odom_gaps += 1
+                delta = gtsam.Pose2()
+                sigmas = np.array([walk, walk, _GAP_YAW_RATE_RAD_S * dt])
+            self.odom_prev = odom_pose if odom_pose is not None else self.odom_prev
+            graph.add(gtsam.BetweenFactorPose2(X(prev), key, delta, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+            guess = self.est.atPose2(X(prev)).compose(delta)
+            values.insert(key, guess)
+            pred = np.array([guess.x(), guess.y()])
+            pred_var = float(np.trace(self.cov)) / 2.0 + float(sigmas[0]) ** 2
+        elif self.cv:
             v_prev = np.asarray(self.est.atPoint2(V(prev)))
             graph.add(gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(2, walk), [X(prev), V(prev), key],
                                          _cv_error(dt)))
@@ -242,11 +378,15 @@ class TrackLocalizer:
             values.insert(key, pred)
             values.insert(V(self.k), v_prev)
             keys.append(V(self.k))
+            pred_var = float(np.trace(self.cov)) / 2.0 + walk**2
         else:
             pred = self.xy
             graph.add(gtsam.BetweenFactorPoint2(X(prev), key, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, walk)))
             values.insert(key, pred)
-        pred_var = float(np.trace(self.cov)) / 2.0 + walk**2
+            pred_var = float(np.trace(self.cov)) / 2.0 + walk**2
+        self.odom_dist_m += odom_step_m
+        robust = cfg.robust if cfg.robust != "none" else None
+        kept: dict[int, list[tuple[float, float]]] = {}
         for a, aoa, sig in zip(ap_index, aoa_rad, sigma_rad):
             ap = self.aps[a]
             s_nom = float(_effective_sigma(np.array(aoa), np.array(sig), np.array(ap.linear), cfg))
@@ -262,9 +402,20 @@ class TrackLocalizer:
                 self.n_gated += 1
                 continue
             self.n_used += 1
-            graph.add(ap_bearing_factor(A(int(a)), key, float(aoa), s_eff, robot="point",
-                                        robust=cfg.robust if cfg.robust != "none" else None,
+            if self.odom_mode:
+                kept.setdefault(int(a), []).append((float(aoa), s_eff))
+                continue
+            graph.add(ap_bearing_factor(A(int(a)), key, float(aoa), s_eff, robot="point", robust=robust,
                                         robust_k=cfg.track_robust_k))
+        for a, rows in kept.items():                       # odometry mode: one decorrelated bearing per AP
+            z = np.array([r[0] for r in rows])
+            z_med = float(z[0] + np.median(np.remainder(z - z[0] + math.pi, 2 * math.pi) - math.pi))
+            kappa = correlated_count(self.odom_dist_m - self.ap_last_dist_m[a], cfg.bearing_corr_length_m,
+                                     cfg.bearing_corr_frac)
+            self.ap_last_dist_m[a] = self.odom_dist_m
+            sigma = float(np.mean([r[1] for r in rows])) * math.sqrt(kappa)
+            graph.add(ap_bearing_factor(A(a), key, math.remainder(z_med, 2 * math.pi), sigma, robot="pose",
+                                        robust=robust, robust_k=cfg.odom_robust_k))
         if not self._update(graph, values, keys, t):      # drop the track, restart from a snapshot
             self.t_last = t
             self._declare_lost(t)
@@ -275,9 +426,37 @@ class TrackLocalizer:
         while self.events and self.events[0][0] < t - cfg.lost_window_s:
             self.events.popleft()
         self._check_lost(t, snapshot_xy)
+        if not self.lost and not self.odom_mode and odom_pose is not None:
+            self._try_odometry(t, snapshot_xy if snap_ok else None, snapshot_sigma, odom_pose)
+
+    def _try_odometry(self, t: float, snapshot_xy: np.ndarray | None, snapshot_sigma: float,
+                      odom_pose: np.ndarray) -> None:
+        """Collect (fix, odometry) pairs; once the path spans ``odom_heading_extent_m``, re-seed the segment as an
+        odometry one at the track's estimate, heading = odometry yaw + the fitted frame rotation."""
+        if snapshot_xy is not None:
+            self.heading_pairs.append((np.asarray(snapshot_xy, float), odom_pose[:2].copy(), snapshot_sigma))
+        if len(self.heading_pairs) < _HEADING_MIN_PAIRS:
+            return
+        odom_xy = np.array([p[1] for p in self.heading_pairs])
+        extent = float(np.sqrt(np.mean(np.sum((odom_xy - odom_xy.mean(axis=0)) ** 2, axis=1))))
+        if extent < self.cfg.odom_heading_extent_m:
+            return
+        fit = fit_heading(np.array([p[0] for p in self.heading_pairs]), odom_xy,
+                          float(np.median([p[2] for p in self.heading_pairs])))
+        if fit is None:
+            return
+        phi, phi_sigma = fit
+        assert self.xy is not None and self.cov is not None
+        sigma_m = math.sqrt(max(float(np.trace(self.reported_cov())) / 2.0, 0.0))
+        # the AP yaws as they were when this segment began: a motion-prior track's yaw calibration absorbs errors
+        # that persist for metres (bench/RESULTS.md, #15), which the odometry segment can tell apart
+        self.ap_yaw, self.ap_yaw_sigma = (v.copy() for v in self._yaw_at_start)
+        self._reset(t, self.xy.copy(), sigma_m, yaw=math.remainder(float(odom_pose[2]) + phi, 2 * math.pi),
+                    yaw_sigma=phi_sigma, odom_pose=np.asarray(odom_pose, float))
 
     def _declare_lost(self, t: float) -> None:
         self._save_ap_yaws()
+        self.heading_pairs.clear()
         self.lost = True
         self.lost_times.append(t)
 
@@ -297,8 +476,10 @@ class TrackLocalizer:
             self.disagree_since = None
 
 
-def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig) -> TrackResult:
-    """Run the tracker over all bearings; one output per keyframe once initialised (see :meth:`TrackLocalizer.lagged`)."""
+def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig,
+                odom: Odometry | None = None) -> TrackResult:
+    """Run the tracker over all bearings (with ``odom``, see the module docs); one output per keyframe once
+    initialised (see :meth:`TrackLocalizer.lagged`)."""
     if len(b.t) == 0:
         return TrackResult(np.zeros(0), np.zeros((0, 2)), np.zeros(0))
     kf_times = np.arange(b.t[0] + cfg.keyframe_s, b.t[-1] + cfg.keyframe_s, cfg.keyframe_s)
@@ -315,7 +496,7 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig) 
         sx = snap.xy[j] if snap.n_aps[j] >= cfg.min_aps else None
         was_lost = tracker.lost
         tracker.add_keyframe(float(t), b.ap_index[sl], b.aoa_rad[sl], b.sigma_rad[sl], sx, float(snap.sigma_xy[j]),
-                             snap_cov[j] if sx is not None else None)
+                             snap_cov[j] if sx is not None else None, odom.at(float(t)) if odom is not None else None)
         if tracker.lost:
             continue
         assert tracker.xy is not None                  # not lost: a keyframe was solved
@@ -334,4 +515,4 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig) 
     return TrackResult(ts, xy, sig, cov, tracker.n_gated, tracker.n_used, tracker.reinit_times, tracker.lost_times)
 
 
-__all__ = ["TrackLocalizer", "TrackResult", "track_batch"]
+__all__ = ["Odometry", "TrackLocalizer", "TrackResult", "correlated_count", "fit_heading", "track_batch"]

@@ -28,6 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--summary", default=None, metavar="PATH",
                    help="also write a per-transmitter summary CSV (median position, 2-sigma ellipse) for a "
                         "transmitter that stands still")
+    p.add_argument("--odom", default=None, metavar="ODOM.csv",
+                   help="track mode: the robot's wheel odometry (t,x,y,yaw; s, m, m, rad; its own frame), joining the "
+                        "keyframes so AoA errors average over metres of travel (see kidnapped.track)")
     p.add_argument("--robot-id", default=None, help="robot MAC (AP-side txmac) / rx_id (robot-side); default: any")
     p.add_argument("--config", default=None, help="localizer YAML (default: wiros/config/localizer.yaml)")
     p.set_defaults(func=run)
@@ -44,14 +47,21 @@ def run(args: argparse.Namespace) -> int:
     paths = args.bearings if isinstance(args.bearings, list) else [args.bearings]
     bearings = [b for path in paths for b in read_bearings_csv(path)]
     cfg = LocalizerConfig.from_yaml(args.config)
-    rep = localize_report(aps, bearings, args.mode, args.robot_id, cfg, args.associate)
+    odom = None
+    if args.odom:
+        from kidnapped.track import Odometry
+        from wiros.poses import read_pose_csv
+
+        rows = read_pose_csv(args.odom)
+        odom = Odometry(rows[:, 0], rows[:, 1:4])
+    rep = localize_report(aps, bearings, args.mode, args.robot_id, cfg, args.associate, odom)
     groups = "transmissions" if rep.association == "seq" else "epochs"
     print(f"wiros localize: association {rep.association} ({args.associate}): {rep.n_groups} {groups} from "
           f"{rep.n_ap_bearings} AP-side bearings")
     if bearings and not rep.fixes:
         raise WirosError(f"no fix: {rep.reason}")
     n = write_fixes_csv(args.out, rep.fixes)
-    msg = (f"wiros localize: {n} fixes ({args.mode}) from {len(bearings)} bearings in {len(paths)} file(s), "
+    msg = (f"wiros localize: {n} fixes ({args.mode}{', odometry' if odom is not None else ''}) from {len(bearings)} bearings in {len(paths)} file(s), "
            f"{len(aps)} APs in {time.perf_counter() - t0:.1f} s -> {args.out}")
     if args.summary:
         k = write_summary_csv(args.summary, summarize(rep.fixes))

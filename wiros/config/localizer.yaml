@@ -50,6 +50,21 @@ localizer:
   accel_sigma_m_s2: 0.2      # constant_velocity: velocity random walk, m/s per sqrt(s)
   adaptive_sigma: false      # scale each AP's sigma by its recent innovation spread (measured worse on real data)
   adaptive_window: 300       # innovations per AP for adaptive_sigma
+  # --- track mode with wheel odometry (`wiros localize --odom`, the node's node.odom_topic) ---
+  track_odometry: auto       # auto = when odometry is given, the track's keyframes are Pose2 joined by odometry (and
+                             #   its AoA errors averaged over metres of travel); none = the motion prior above always
+  odom_lag_s: 20.0           # smoother lag with odometry (s): errors persist for metres, so the window spans several
+  odom_sigma_xy_per_m: 0.05  # odometry xy sigma = this x distance of the increment (as slam_node.yaml)
+  odom_sigma_yaw_per_rad: 0.02   # yaw sigma = this x |turn| ...
+  odom_sigma_yaw_per_m: 0.005    # ... + this x distance
+  odom_sigma_min_xy_m: 0.005
+  odom_sigma_min_yaw_rad: 0.002
+  odom_robust_k: 1.5         # Cauchy constant of the odometry track's bearing factors, in (decorrelated) sigmas
+  odom_heading_extent_m: 1.0 # the map heading of the odometry is fitted (rotation of the odometry path onto the
+                             #   fixes) once the segment's path spans this RMS radius (m); until then the motion prior
+  bearing_corr_length_m: 3.3 # AoA errors correlated over this much travel (the real-error model's slow part, as
+  bearing_corr_frac: 0.5     #   slam_node.yaml): a keyframe's mean bearing d m after the AP's previous one counts 1/k,
+                             #   k = (1-f) + f(1+r)/(1-r), r = exp(-d/L), f = this fraction of the error variance
 node:                        # ROS-only parameters of the `localizer` node (apps/kidnapped/node.py)
   mode: track                # snapshot | track
   robot_id: ""               # robot MAC (the AP-side bearings' txmac); empty = any transmitter
@@ -58,6 +73,7 @@ node:                        # ROS-only parameters of the `localizer` node (apps
   upstream_bearing_topics: [""]        # upstream rf_msgs/Bearing topics (fallback; ap_id = index in aps_file)
   default_sigma_deg: 7.0     # sigma for upstream rf_msgs/Bearing (which carries none)
   pose_topic: initialpose    # geometry_msgs/PoseWithCovarianceStamped out (AMCL / Nav2 initial pose)
+  odom_topic: ""             # nav_msgs/Odometry in (e.g. /odom; empty = none): track mode uses the wheel odometry
   status_topic: ~/status     # std_msgs/String: waiting | tracking | lost (on change and every status_period_s)
   frame_id: map              # frame of the published pose
   status_period_s: 1.0       # status re-publish period (s)
