@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from wiros_slam import ApSpec, SlamBackend, SlamConfig
-from wiros_slam.synthetic import ate_rmse_m, make_run
+from wiros_slam.synthetic import aligned_errors_m, ate_rmse_m, make_run
 
 RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
 
@@ -73,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     ate_odom = ate_rmse_m(run.odom.t, run.odom.poses[:, :2], run.truth)
     est = be.ap_estimates()
     ap_err = np.median([np.linalg.norm(est[a.id][0] - a.xy_m) for a in run.aps if a.id in est])
+    ate_al, rot_deg, ap_al = aligned_errors_m(kt, kp[:, :2], run.truth, {k: v[0] for k, v in est.items()},
+                                              {a.id: a.xy_m for a in run.aps})
+    yaw_sigma_deg = float(np.degrees(np.sqrt(be.current_pose()[2][2, 2])))
     lines = [
         f"keyframes {n_kf}, APs {len(est)}, factors {be.isam.getFactorsUnsafe().size()}, "
         f"bearings {len(run.bearings)}, path {run.truth.length_m:.0f} m",
@@ -80,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         f"last 200 updates (at ~{n_kf} keyframes): median {np.median(last):.2f} ms, p95 {np.percentile(last, 95):.2f} ms",
         f"whole run {wall:.1f} s wall; ATE {ate:.3f} m vs odometry {ate_odom:.2f} m (x{ate_odom / ate:.1f}); "
         f"AP median error {ap_err:.3f} m",
+        f"after a rigid alignment onto the truth (the map's rotation about the start is held by the odometry alone: "
+        f"{rot_deg:+.2f}°, the last keyframe's reported yaw sigma {yaw_sigma_deg:.2f}°): ATE {ate_al:.3f} m, "
+        f"AP median error {np.median(list(ap_al.values())):.3f} m",
     ]
     print("\n".join(lines))
     ok = np.median(last) < 10.0

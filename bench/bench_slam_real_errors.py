@@ -6,6 +6,8 @@ correlation over metres of travel, ULA folds and mirror flips) and each seed, on
 6 unknown APs (:func:`wiros_slam.synthetic.make_run`; AoA only: robot-side and AP-side AoA, no AoD), reports:
 
 - ATE of the odometry and of SLAM's keyframes (RMSE, no alignment), their ratio (gain), the AP median error;
+- the same after a rigid alignment of SLAM's keyframes onto the truth (the map's shape without its global
+  rotation about the start, which only the odometry holds), and that rotation;
 - the iSAM2 update median;
 - 2-sigma coverage: the fraction of outputs whose truth lies inside the reported 2-sigma ellipse
   (chi-square, 2 dof, <= 6.18) -- for the final keyframe poses sampled every ~2 s and for the APs, pooled per model.
@@ -28,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wiros_slam import ApSpec, SlamBackend, SlamConfig
-from wiros_slam.synthetic import SyntheticRun, ate_rmse_m, make_run, odometry_config
+from wiros_slam.synthetic import SyntheticRun, aligned_errors_m, ate_rmse_m, make_run, odometry_config
 
 CHI2_2DOF_2SIGMA = 6.18          # P(chi2_2 <= 6.18) = 0.9545, the 2-sigma probability of a 1-D Gaussian
 TUNING_SEEDS = (0, 1, 2)
@@ -52,6 +54,9 @@ class RunScore:
     ap_inside: int
     ap_n: int
     wall_s: float
+    ate_aligned_m: float = float("nan")
+    ap_median_aligned_m: float = float("nan")
+    rotation_deg: float = float("nan")
 
     @property
     def gain(self) -> float:
@@ -122,20 +127,26 @@ def score(model: str, seed: int, cfg: SlamConfig, laps: float = 1.0) -> RunScore
     est = be.ap_estimates()
     errs = [float(np.linalg.norm(est[a.id][0] - a.xy_m)) if a.id in est else np.inf for a in run.aps]
     p_in, p_n, a_in, a_n = coverage(run, be)
+    ate_al, rot_deg, ap_al = aligned_errors_m(kt, kp[:, :2], run.truth, {k: v[0] for k, v in est.items()},
+                                              {a.id: a.xy_m for a in run.aps})
+    errs_al = [ap_al.get(a.id, np.inf) for a in run.aps]
     return RunScore(model, seed, ate_rmse_m(run.odom.t, run.odom.poses[:, :2], run.truth),
                     ate_rmse_m(kt, kp[:, :2], run.truth), float(np.median(errs)), float(np.max(errs)), len(est),
-                    float(np.median(be.update_times_s) * 1e3), p_in, p_n, a_in, a_n, wall)
+                    float(np.median(be.update_times_s) * 1e3), p_in, p_n, a_in, a_n, wall,
+                    ate_al, float(np.median(errs_al)), rot_deg)
 
 
 def table(rows: list[RunScore], variant: str) -> str:
     """Markdown table: one row per run, then pooled coverage per model and seed split."""
     out = ["| variant | model | seed | odom ATE m | SLAM ATE m | gain | AP median m | AP max m | APs | "
-           "update median ms | pose 2σ cover | AP 2σ cover | wall s |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "aligned: ATE m / AP median m / rotation ° | update median ms | pose 2σ cover | AP 2σ cover | wall s |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         held = "" if r.seed in TUNING_SEEDS else " (held out)"
         out.append(f"| {variant} | {r.model} | {r.seed}{held} | {r.ate_odom_m:.2f} | {r.ate_m:.3f} | {r.gain:.1f}x | "
-                   f"{r.ap_median_m:.3f} | {r.ap_max_m:.2f} | {r.n_aps}/6 | {r.update_median_ms:.2f} | "
+                   f"{r.ap_median_m:.3f} | {r.ap_max_m:.2f} | {r.n_aps}/6 | "
+                   f"{r.ate_aligned_m:.3f} / {r.ap_median_aligned_m:.3f} / {r.rotation_deg:+.2f} | "
+                   f"{r.update_median_ms:.2f} | "
                    f"{r.pose_inside}/{r.pose_n} | {r.ap_inside}/{r.ap_n} | {r.wall_s:.0f} |")
     for model in dict.fromkeys(r.model for r in rows):
         for name, sel in (("seeds 0-2", lambda s: s in TUNING_SEEDS), ("held out 3-5", lambda s: s not in TUNING_SEEDS),
@@ -147,7 +158,8 @@ def table(rows: list[RunScore], variant: str) -> str:
             ai, an = sum(r.ap_inside for r in rs), sum(r.ap_n for r in rs)
             ok = sum(r.gain >= 6.0 and r.ap_median_m <= 0.5 for r in rs)
             out.append(f"| {variant} | {model} | **{name}** | | | min {min(r.gain for r in rs):.1f}x | "
-                       f"max {max(r.ap_median_m for r in rs):.3f} | | | | **{pi / max(pn, 1):.2f}** ({pi}/{pn}) | "
+                       f"max {max(r.ap_median_m for r in rs):.3f} | | | max {max(r.ate_aligned_m for r in rs):.3f} / "
+                       f"{max(r.ap_median_aligned_m for r in rs):.3f} | | **{pi / max(pn, 1):.2f}** ({pi}/{pn}) | "
                        f"**{ai / max(an, 1):.2f}** ({ai}/{an}) | {ok}/{len(rs)} seeds meet 6x and 0.5 m |")
     return "\n".join(out)
 
@@ -169,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(r)
             print(f"{model} seed {seed}: odom {r.ate_odom_m:.2f} m, SLAM {r.ate_m:.3f} m ({r.gain:.1f}x), AP median "
                   f"{r.ap_median_m:.3f} m (max {r.ap_max_m:.2f}), cover pose {r.pose_inside}/{r.pose_n} AP "
-                  f"{r.ap_inside}/{r.ap_n}, update {r.update_median_ms:.2f} ms, {r.wall_s:.0f} s", flush=True)
+                  f"{r.ap_inside}/{r.ap_n}, aligned ATE {r.ate_aligned_m:.3f} m AP median {r.ap_median_aligned_m:.3f} m "
+                  f"rotation {r.rotation_deg:+.2f}°, update {r.update_median_ms:.2f} ms, {r.wall_s:.0f} s", flush=True)
     print()
     print(table(rows, args.variant))
     return 0

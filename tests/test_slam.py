@@ -21,7 +21,7 @@ from wiros.bearing.types import Bearing
 from wiros.errors import InputFileError, ParameterError
 from wiros_slam import ApSpec, SlamBackend, SlamConfig, read_aps_yaml, read_odom_csv
 from wiros_slam.apinit import init_ap_pose
-from wiros_slam.synthetic import ate_rmse_m, make_run, true_bearing_errors
+from wiros_slam.synthetic import aligned_errors_m, ate_rmse_m, make_run, rigid_alignment_2d, true_bearing_errors
 
 
 def _drive(run, cfg=None, priors=False):
@@ -354,3 +354,26 @@ def test_the_pose_covariance_is_in_the_map_frame():
     assert abs(pose.theta() - np.pi / 2) < 1e-6
     assert cov[0, 0] > 2.0 * cov[1, 1] > 0.0
     assert np.allclose(cov, cov.T) and cov[2, 2] > 0.0
+
+
+def test_rigid_alignment_recovers_a_known_rotation_and_shift():
+    """The aligned ATE the benchmarks report: a map turned 2.3° about the start and shifted has an aligned ATE of
+    its noise only, and the alignment names the rotation; the unaligned ATE sees the rotation."""
+    run = make_run(0, loops=0.3)
+    t = run.truth.t[::20]
+    gt = run.truth.pose_at(t)[:, :2]
+    ang = np.deg2rad(-2.3)
+    rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+    rng = np.random.default_rng(1)
+    est = (gt - gt[0]) @ rot.T + gt[0] + np.array([0.3, -0.2]) + rng.normal(0.0, 0.05, gt.shape)
+    r, shift = rigid_alignment_2d(est, gt)
+    assert np.degrees(np.arctan2(r[1, 0], r[0, 0])) == pytest.approx(2.3, abs=0.05)
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    ap_true = {"a": np.array([20.0, 5.0])}
+    ap_est = {"a": rot @ (ap_true["a"] - gt[0]) + gt[0] + np.array([0.3, -0.2])}
+    ate_al, rot_deg, ap_al = aligned_errors_m(t, est, run.truth, ap_est, ap_true)
+    assert ate_al < 0.1 < ate_rmse_m(t, est, run.truth)
+    assert rot_deg == pytest.approx(2.3, abs=0.05)
+    assert ap_al["a"] < 0.1 < float(np.linalg.norm(ap_est["a"] - ap_true["a"]))
+    mirrored = est * np.array([1.0, -1.0])              # a reflection is not a rigid motion: never chosen
+    assert np.linalg.det(rigid_alignment_2d(mirrored, gt)[0]) == pytest.approx(1.0)

@@ -179,6 +179,31 @@ def ate_rmse_m(t: np.ndarray, xy: np.ndarray, truth: Trajectory) -> float:
     return float(np.sqrt(np.mean(np.sum((np.asarray(xy) - gt) ** 2, axis=1))))
 
 
+def rigid_alignment_2d(xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation R (2x2) and translation t minimising the RMS of ``R·xy + t − target_xy`` (Horn/Umeyama,
+    no scale). Without an absolute reference the map's rotation about the first pose is held by the odometry
+    alone (the bearings do not change when everything turns), so an unaligned ATE mixes that global rotation
+    with the map's shape; SLAM benchmarks (TUM RGB-D, Sturm et al. 2012) report ATE after this alignment."""
+    a, b = np.asarray(xy, float), np.asarray(target_xy, float)
+    ma, mb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((a - ma).T @ (b - mb))
+    d = np.diag([1.0, np.sign(np.linalg.det(vt.T @ u.T))])
+    rot = vt.T @ d @ u.T
+    return rot, mb - rot @ ma
+
+
+def aligned_errors_m(t: np.ndarray, xy: np.ndarray, truth: Trajectory, ap_xy: dict[str, np.ndarray] | None = None,
+                     true_ap_xy: dict[str, np.ndarray] | None = None) -> tuple[float, float, dict[str, float]]:
+    """(ATE RMSE after :func:`rigid_alignment_2d` of the trajectory onto ``truth``, that alignment's rotation in
+    degrees, each AP's error under the same transform)."""
+    gt = truth.pose_at(t)[:, :2]
+    rot, shift = rigid_alignment_2d(xy, gt)
+    ate = float(np.sqrt(np.mean(np.sum((np.asarray(xy) @ rot.T + shift - gt) ** 2, axis=1))))
+    aps = {k: float(np.linalg.norm(rot @ v + shift - true_ap_xy[k])) for k, v in (ap_xy or {}).items()
+           if true_ap_xy is not None and k in true_ap_xy}
+    return ate, float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0]))), aps
+
+
 def bearings_from_sim_truth(sim_dir: str, robot_rx_id: str, robot_mac: str, seed: int = 0,
                             core_sigma_deg: float = 9.2, outlier_frac: float = 0.10,
                             reported_sigma_deg: float = 9.0, use_aod: bool = True) -> list[Bearing]:
