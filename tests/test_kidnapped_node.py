@@ -179,3 +179,59 @@ def test_localizer_node_publishes_pose_and_status(tmp_path, mode, ros_processes)
     assert 0 < p.pose.covariance[0] < 4.0 and 0 < p.pose.covariance[7] < 4.0
     assert p.pose.covariance[35] == pytest.approx(math.pi ** 2)      # yaw not observable from AP-side bearings
     assert status[0] in ("waiting", "tracking")
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_localizer_node_uses_odometry_for_track_and_heading(tmp_path, ros_processes):  # noqa: F811
+    """``node.odom_topic``: nav_msgs/Odometry into track mode (kidnapped.track); the initialpose then carries the
+    robot's heading with a finite variance instead of yaw 0 / π²."""
+    rf_msgs = pytest.importorskip("rf_msgs.msg", reason="rf_msgs not built (make setup)")
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from nav_msgs.msg import Odometry
+    from wiros.ros.convert import set_yaw, yaw_from_quaternion
+
+    from kidnapped.synthetic import make_run
+
+    run = make_run(0, errors="wiros_real", duration_s=40.0, t_kidnap_s=1e9)
+    assert run.odom is not None
+    _write_aps(tmp_path / "aps.yaml", run.aps)
+    ros_processes(["python", "-m", "kidnapped.node", "--ros-args", "-p", f"node.aps_file:={tmp_path / 'aps.yaml'}",
+                   "-p", "node.mode:=track", "-p", "node.bearing_topics:=[/t_be]", "-p", "node.odom_topic:=/t_odom",
+                   "-p", "node.pose_topic:=/t_pose"])
+    poses = []
+    b, od = run.bearings, run.odom
+    events = sorted([(float(t), 0, i) for i, t in enumerate(b.t)] + [(float(t), 1, i) for i, t in enumerate(od.t)])
+    with ros_test_node() as node:
+        node.create_subscription(PoseWithCovarianceStamped, "/t_pose", poses.append, 1000)
+        pub_b = node.create_publisher(rf_msgs.BearingEstimate, "/t_be", 1000)
+        pub_o = node.create_publisher(Odometry, "/t_odom", 1000)
+        assert spin_until(node, lambda: pub_b.get_subscription_count() > 0 and pub_o.get_subscription_count() > 0,
+                          30.0), "localizer did not subscribe"
+        wall0 = time.monotonic()
+        for t, kind, i in events:
+            if kind == 0:
+                m = rf_msgs.BearingEstimate()
+                m.rx_id, m.aoa_rad, m.sigma_aoa_rad = run.aps[int(b.ap_index[i])].rx_id, float(b.aoa_rad[i]), \
+                    float(b.sigma_rad[i])
+                m.aod_rad = m.sigma_aod_rad = math.nan
+                m.txmac, m.seq = bytes(6), i
+                msg, pub = m, pub_b
+            else:
+                msg, pub = Odometry(), pub_o
+                msg.pose.pose.position.x, msg.pose.pose.position.y = map(float, od.poses[i, :2])
+                set_yaw(msg.pose.pose.orientation, float(od.poses[i, 2]))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int((t - int(t)) * 1e9)
+            pub.publish(msg)
+            while time.monotonic() - wall0 < (t - events[0][0]) / 5.0:      # 5x real time, as the test above
+                node.executor.spin_once(timeout_sec=0.005)
+        assert spin_until(node, lambda: any(p.header.stamp.sec > 35 for p in poses), 30.0), f"{len(poses)} poses"
+    t = np.array([p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec for p in poses])
+    xy = np.array([[p.pose.pose.position.x, p.pose.pose.position.y] for p in poses])
+    late = t > 20.0
+    assert np.median(np.linalg.norm(xy[late] - run.truth_xy(t[late]), axis=1)) < 0.6
+    yaw = np.array([yaw_from_quaternion(p.pose.pose.orientation) for p in poses])
+    var = np.array([p.pose.covariance[35] for p in poses])
+    d = run.truth_xy(t[late] + 0.05) - run.truth_xy(t[late] - 0.05)
+    err = np.remainder(yaw[late] - np.arctan2(d[:, 1], d[:, 0]) + np.pi, 2 * np.pi) - np.pi
+    assert np.all(var[late] < 0.1) and np.degrees(np.median(np.abs(err))) < 10.0

@@ -167,6 +167,13 @@ def test_track_with_odometry_averages_persistent_errors():
         assert np.median(np.linalg.norm(e, axis=1)) <= 0.5, seed
         assert tr.lost_times == [], seed
         inside.append(_inside_2sigma(e, tr.cov[m]))
+        # the heading too (AP-side bearings alone do not see it): known once the odometry frame is fitted
+        known = m & np.isfinite(tr.yaw)
+        assert known.sum() > 0.8 * m.sum(), seed
+        d = r.truth_xy(tr.t[known] + 0.05) - r.truth_xy(tr.t[known] - 0.05)
+        yaw_err = np.remainder(tr.yaw[known] - np.arctan2(d[:, 1], d[:, 0]) + np.pi, 2 * np.pi) - np.pi
+        assert np.degrees(np.median(np.abs(yaw_err))) < 10.0, seed
+        assert np.mean(np.abs(yaw_err) <= 2 * np.sqrt(tr.yaw_var[known])) >= 0.8, seed
     assert 0.80 <= float(np.mean(np.concatenate(inside))) <= 1.0
 
 
@@ -245,6 +252,8 @@ def test_cli_localize_track_with_odometry(tmp_path, capsys):
         fixes = read_fixes_csv(out)
         fixes = fixes[fixes[:, 0] > 5.0]
         medians[name] = float(np.median(np.linalg.norm(fixes[:, 1:3] - run.truth_xy(fixes[:, 0]), axis=1)))
+        known_yaw = float(np.mean(np.isfinite(fixes[:, 3])))    # FIXES yaw: from the odometry track only here
+        assert known_yaw > 0.9 if name == "odom" else known_yaw == 0.0, (name, known_yaw)
     assert "track, odometry" in capsys.readouterr().out
     assert medians["odom"] <= 0.5 < medians["none"], medians       # measured 0.33 against 0.99 m
     rc = wiros_main(["localize", "--aps", str(tmp_path / "aps.yaml"), "--bearings", str(tmp_path / "bearings.csv"),
@@ -283,3 +292,5 @@ def test_online_localizer_with_odometry_matches_the_batch_track():
     mb = batch.t > 5.0
     offline = float(np.median(np.linalg.norm(batch.xy[mb] - run.truth_xy(batch.t[mb]), axis=1)))
     assert online <= 0.5 and abs(online - offline) < 0.1, (online, offline)
+    late = [o for o in outs if o.t > 20.0]
+    assert late and all(o.yaw_rad is not None and o.yaw_var < 0.1 for o in late)     # the heading, for initialpose

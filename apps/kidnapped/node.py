@@ -3,8 +3,8 @@
 In: rf_msgs/BearingEstimate on ``node.bearing_topics`` and, as a fallback, upstream rf_msgs/Bearing on
 ``node.upstream_bearing_topics`` (``ap_id`` = index into the APS file, ``aoa[0]``, sigma ``node.default_sigma_deg``).
 Out: geometry_msgs/PoseWithCovarianceStamped on ``node.pose_topic`` (default ``initialpose``, frame ``node.frame_id``:
-what AMCL / Nav2 take as an initial pose; x/y covariance from the solver, yaw unobservable from AP-side bearings so
-its variance is π², z/roll/pitch 1e6) and std_msgs/String on ``node.status_topic``: ``waiting`` | ``tracking`` |
+what AMCL / Nav2 take as an initial pose; x/y covariance from the solver; the yaw unobservable from AP-side bearings,
+so 0 with variance π², except in track mode with odometry, which estimates the heading; z/roll/pitch 1e6) and std_msgs/String on ``node.status_topic``: ``waiting`` | ``tracking`` |
 ``lost``, published on every change and every ``node.status_period_s``. Optional nav_msgs/Odometry on
 ``node.odom_topic`` (empty: none): track mode then joins its keyframes by the wheel odometry (kidnapped.track).
 Parameters: wiros/config/localizer.yaml (``config_file``), each key overridable as ``localizer.<key>`` /
@@ -40,12 +40,12 @@ def load_node_config(path: str | None) -> tuple[dict, dict]:
     return dict(data.get("localizer") or {}), node
 
 
-def pose_msg_fields(xy, cov) -> tuple[list[float], list[float]]:
+def pose_msg_fields(xy, cov, yaw_var: float = math.pi ** 2) -> tuple[list[float], list[float]]:
     """``(position xyz, 36-element covariance)`` of a 2-D fix for PoseWithCovariance (yaw unobserved: π²)."""
     c = [0.0] * 36
     c[0], c[1], c[6], c[7] = float(cov[0][0]), float(cov[0][1]), float(cov[1][0]), float(cov[1][1])
     c[14] = c[21] = c[28] = 1e6
-    c[35] = math.pi ** 2
+    c[35] = float(yaw_var)
     return [float(xy[0]), float(xy[1]), 0.0], c
 
 
@@ -128,9 +128,9 @@ def main(argv: list[str] | None = None) -> int:
                 out = PoseWithCovarianceStamped()
                 out.header.stamp = time_to_msg(fix.t)
                 out.header.frame_id = self.p["frame_id"]
-                pos, cov = pose_msg_fields(fix.xy, fix.cov)
+                pos, cov = pose_msg_fields(fix.xy, fix.cov, fix.yaw_var)
                 out.pose.pose.position.x, out.pose.pose.position.y, out.pose.pose.position.z = pos
-                set_yaw(out.pose.pose.orientation, 0.0)
+                set_yaw(out.pose.pose.orientation, fix.yaw_rad if fix.yaw_rad is not None else 0.0)
                 out.pose.covariance = cov
                 self.pub_pose.publish(out)
             if self.loc.status != self.last_status:

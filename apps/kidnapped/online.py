@@ -35,12 +35,15 @@ ODOM_HISTORY_S = 30.0
 
 @dataclass
 class Output:
-    """One fix: stamp ``t`` (s), ``xy`` (m, map frame), 2x2 ``cov`` (m^2), and the status after it."""
+    """One fix: stamp ``t`` (s), ``xy`` (m, map frame), 2x2 ``cov`` (m^2), the status after it, and the robot's
+    heading ``yaw_rad`` with its variance (rad²) when known (track mode with odometry), else None / π²."""
 
     t: float
     xy: np.ndarray
     cov: np.ndarray
     status: str
+    yaw_rad: float | None = None
+    yaw_var: float = math.pi ** 2
 
 
 class OnlineLocalizer:
@@ -153,7 +156,9 @@ class OnlineLocalizer:
             r = self.tracker.lagged()
             if r is not None and r[0] > self.last_out_t:
                 self.last_out_t = r[0]
-                out.append(Output(r[0], np.asarray(r[1]).copy(), np.asarray(r[2]).copy(), self.status))
+                head = self.tracker.heading(self.tracker.lagged_k)
+                out.append(Output(r[0], np.asarray(r[1]).copy(), np.asarray(r[2]).copy(), self.status,
+                                  *(head if head is not None else (None, math.pi ** 2))))
         return out
 
 

@@ -142,6 +142,7 @@ def localize_report(aps: list[AccessPoint], bearings: list[Bearing], mode: str =
     else:
         assoc = resolve_mode(association, bearings, aps, robot_id)
     b, robot_side = split_bearings(aps, bearings, robot_id)
+    track_yaw = None
     groups = associate(bearings, aps, robot_id, "seq") if assoc == "seq" else []
     if assoc == "seq":
         r = snapshot_rows(aps, *transmission_arrays(groups, len(aps)), cfg)
@@ -155,12 +156,15 @@ def localize_report(aps: list[AccessPoint], bearings: list[Bearing], mode: str =
         else:
             tr = track_batch(aps, b, cfg, odom)
             t, xy, cov, n_aps = tr.t, tr.xy, tr.cov.reshape(-1, 2, 2), np.zeros(len(tr.t), dtype=int)
+            track_yaw = tr.yaw
         macs = {robot_id.lower()} if robot_id else {bb.txmac.lower() for _, bb in ap_side(bearings, aps)}
         txmacs = np.full(len(t), next(iter(macs)) if len(macs) == 1 else "", dtype=object)
     n_groups = len(t)
     ok = np.isfinite(xy[:, 0])
     t, xy, cov, n_aps, txmacs = t[ok], xy[ok], cov[ok], n_aps[ok], txmacs[ok]
     yaws = _yaws(aps, robot_side, t, xy, cfg.window_s)
+    if track_yaw is not None:               # robot-side bearings first; else the odometry track's heading
+        yaws = [y if y is not None or not math.isfinite(ty) else float(ty) for y, ty in zip(yaws, track_yaw[ok])]
     sig = np.sqrt(np.clip(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0, None))
     fixes = [Fix(float(ti), float(p[0]), float(p[1]), yw, float(s), float(c[0, 0]), float(c[0, 1]), float(c[1, 1]),
                  str(m), int(n)) for ti, p, s, c, yw, m, n in zip(t, xy, sig, cov, yaws, txmacs, n_aps)]

@@ -122,6 +122,8 @@ class TrackResult:
     n_used: int = 0
     reinit_times: list[float] = field(default_factory=list)
     lost_times: list[float] = field(default_factory=list)
+    yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))       # robot heading (rad, map), NaN = unknown
+    yaw_var: np.ndarray = field(default_factory=lambda: np.zeros(0))   # its variance (rad²), NaN = unknown
 
 
 def _cv_error(dt: float):
@@ -173,6 +175,7 @@ class TrackLocalizer:
         self.ap_last_dist_m = np.full(len(aps), -math.inf)
         self.heading_pairs: list[tuple[np.ndarray, np.ndarray, float]] = []   # (fix xy, odometry xy, fix sigma)
         self.n_odom_gaps = 0
+        self.lagged_k = -1
 
     def noise_scale(self, ap: int) -> float:
         """Robust scale (1.4826·MAD about 0) of AP ``ap``'s recent whitened innovations, clipped to [0.5, 4];
@@ -300,9 +303,22 @@ class TrackLocalizer:
             self.ap_yaw[i] = yaw
             self.ap_yaw_sigma[i] = min(math.sqrt(max(var, 0.0) + _YAW_CARRY_INFLATION_RAD**2), max(prior, 1e-6))
 
+    def heading(self, k: int | None = None) -> tuple[float, float] | None:
+        """``(yaw, variance)`` (rad, rad²) of keyframe ``k``'s robot heading in the map (default the newest): known
+        in an odometry segment only (AP-side bearings do not see the heading); None otherwise."""
+        k = self.k if k is None else k
+        if not self.odom_mode or self.lost or k < self.k_first:
+            return None
+        try:
+            return (float(self.est.atPose2(X(k)).theta()),
+                    float(np.asarray(self.smoother.marginalCovariance(X(k)))[2, 2]))
+        except RuntimeError:                 # marginalised already
+            return None
+
     def lagged(self) -> tuple[float, np.ndarray, np.ndarray] | None:
         """``(t, xy, cov)`` of the newest keyframe at least ``output_lag_s`` old, from the current smoothed estimate
-        (the newest keyframe when the lag is 0 or the segment is younger than the lag); None when lost."""
+        (the newest keyframe when the lag is 0 or the segment is younger than the lag); None when lost. The
+        keyframe's index is left in :attr:`lagged_k` (for :meth:`heading`)."""
         if self.lost or self.xy is None or self.t_last is None:
             return None
         target = self.t_last - self.cfg.output_lag_s
@@ -313,6 +329,7 @@ class TrackLocalizer:
                 break
         else:
             t_k, k = self.kf[0]
+        self.lagged_k = k
         if k == self.k:
             return t_k, self.xy, self.reported_cov()
         try:
@@ -487,7 +504,7 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig,
     snap_cov = snap.cov
     tracker = TrackLocalizer(aps, cfg)
     bounds = np.searchsorted(b.t, kf_times, side="right")
-    out: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    out: dict[float, tuple[np.ndarray, np.ndarray, tuple[float, float] | None]] = {}
     lo = 0
     for j, t in enumerate(kf_times):
         hi = bounds[j]
@@ -501,18 +518,20 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig,
             continue
         assert tracker.xy is not None                  # not lost: a keyframe was solved
         if was_lost or cfg.output_lag_s <= 0:
-            out[float(t)] = (tracker.xy, tracker.reported_cov())
+            out[float(t)] = (tracker.xy, tracker.reported_cov(), tracker.heading())
         else:
             # every keyframe gets its causal estimate now and its smoothed one once it is output_lag_s old
-            out.setdefault(float(t), (tracker.xy, tracker.reported_cov()))
+            out.setdefault(float(t), (tracker.xy, tracker.reported_cov(), tracker.heading()))
             r = tracker.lagged()
             if r is not None:
-                out[float(r[0])] = (r[1], r[2])
+                out[float(r[0])] = (r[1], r[2], tracker.heading(tracker.lagged_k))
     ts = np.array(sorted(out))
     xy = np.array([out[t][0] for t in ts]).reshape(-1, 2)
     cov = np.array([out[t][1] for t in ts]).reshape(-1, 2, 2)
+    heading = np.array([out[t][2] or (math.nan, math.nan) for t in ts], dtype=float).reshape(-1, 2)
     sig = np.sqrt(np.clip(np.trace(cov, axis1=1, axis2=2) / 2.0, 0.0, None))
-    return TrackResult(ts, xy, sig, cov, tracker.n_gated, tracker.n_used, tracker.reinit_times, tracker.lost_times)
+    return TrackResult(ts, xy, sig, cov, tracker.n_gated, tracker.n_used, tracker.reinit_times, tracker.lost_times,
+                       heading[:, 0], heading[:, 1])
 
 
 __all__ = ["Odometry", "TrackLocalizer", "TrackResult", "correlated_count", "fit_heading", "track_batch"]
