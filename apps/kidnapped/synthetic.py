@@ -45,7 +45,7 @@ class KidnapRun:
     t_kidnap_s: float
     jump_m: float
     abs_error_rad: np.ndarray          # |measured - true| of every bearing, in the order of ``bearings``
-    odom: Odometry | None = None       # wheel odometry (blind to the teleport), 20 Hz, from ``odometry_noise``
+    odom: Odometry | None = None       # wheel odometry (blind to the teleport) at the path's 50 Hz
 
 
 def _heavy_tailed_errors(rng: np.random.Generator, n: int) -> np.ndarray:

@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     if bearings and not rep.fixes:
         raise WirosError(f"no fix: {rep.reason}")
     n = write_fixes_csv(args.out, rep.fixes)
-    msg = (f"wiros localize: {n} fixes ({args.mode}{', odometry' if odom is not None else ''}) from {len(bearings)} bearings in {len(paths)} file(s), "
+    mode = f"{args.mode}, odometry" if odom is not None else args.mode
+    msg = (f"wiros localize: {n} fixes ({mode}) from {len(bearings)} bearings in {len(paths)} file(s), "
            f"{len(aps)} APs in {time.perf_counter() - t0:.1f} s -> {args.out}")
     if args.summary:
         k = write_summary_csv(args.summary, summarize(rep.fixes))
