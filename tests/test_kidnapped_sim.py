@@ -195,7 +195,8 @@ def test_track_with_odometry_still_detects_a_kidnap(seed):
 
 
 def test_odometry_heading_fit_and_interpolation():
-    from kidnapped.track import Odometry, correlated_count, fit_heading
+    from kidnapped.track import Odometry, fit_heading
+    from wiros.factors.noise import MAX_CORRELATED_COUNT, correlated_count
 
     rng = np.random.default_rng(0)
     odom_xy = np.c_[np.linspace(0.0, 3.0, 30), 0.5 * np.sin(np.linspace(0.0, 3.0, 30))]
@@ -217,6 +218,7 @@ def test_odometry_heading_fit_and_interpolation():
     with pytest.raises(ValueError):
         Odometry(np.zeros(3), np.zeros((2, 3)))
     assert correlated_count(math.inf, 3.3, 0.5) == 1.0 and correlated_count(0.1, 3.3, 0.0) == 1.0
+    assert correlated_count(0.0, 3.3, 0.5) == MAX_CORRELATED_COUNT and correlated_count(0.1, 0.0, 0.5) == 1.0
     assert correlated_count(0.1, 3.3, 0.5) == pytest.approx(0.5 + 0.5 * (1 + math.exp(-0.1 / 3.3)) /
                                                             (1 - math.exp(-0.1 / 3.3)))
 

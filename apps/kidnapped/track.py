@@ -44,6 +44,7 @@ import numpy as np
 from gtsam.symbol_shorthand import A, V, X
 
 from wiros.factors import ap_bearing_factor
+from wiros.factors.noise import correlated_count
 from kidnapped.aps import AccessPoint
 from kidnapped.config import LocalizerConfig
 from kidnapped.snapshot import BearingArrays, _effective_sigma, snapshot_batch
@@ -103,13 +104,6 @@ def fit_heading(map_xy: np.ndarray, odom_xy: np.ndarray, sigma_m: float) -> tupl
     return phi, max(sigma_m / extent, _HEADING_SIGMA_MIN_RAD)
 
 
-def correlated_count(d_m: float, length_m: float, frac: float) -> float:
-    """κ: a measurement ``d_m`` of travel after the previous one of the same link counts 1/κ of an independent one,
-    when a share ``frac`` of its error variance is correlated as exp(−d / length_m) (the rest independent)."""
-    if not math.isfinite(d_m) or frac <= 0:
-        return 1.0
-    rho = math.exp(-max(d_m, 1e-3) / length_m)
-    return (1.0 - frac) + frac * (1.0 + rho) / (1.0 - rho)
 
 
 @dataclass
@@ -534,4 +528,4 @@ def track_batch(aps: list[AccessPoint], b: BearingArrays, cfg: LocalizerConfig,
                        heading[:, 0], heading[:, 1])
 
 
-__all__ = ["Odometry", "TrackLocalizer", "TrackResult", "correlated_count", "fit_heading", "track_batch"]
+__all__ = ["Odometry", "TrackLocalizer", "TrackResult", "fit_heading", "track_batch"]

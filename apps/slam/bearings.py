@@ -18,10 +18,10 @@ import numpy as np
 from wiros.convention import wrap_angle
 from wiros.errors import ParameterError
 from wiros.factors import resolve_mirror
+from wiros.factors.noise import correlated_count
 
 from .config import ApSpec, SlamConfig
 
-_MAX_KAPPA = 1e3                       # cap of the correlation inflation (a robot standing still)
 _MAX_LINKS = 4096                      # links remembered for bearing_min_interval_s (least recently heard evicted)
 
 
@@ -128,14 +128,11 @@ class LinkCorrelation:
 
     def kappa(self, link: tuple[str, str, bool], dist_m: float) -> float:
         """Correlation inflation of a link's new bearing at path length ``dist_m`` (1 = independent)."""
-        length = self.cfg.bearing_corr_length_m
         last = self._last_dist_m.get(link)
         self._last_dist_m[link] = dist_m
-        if length <= 0 or last is None:
+        if last is None:
             return 1.0
-        rho = float(np.exp(-max(dist_m - last, 0.0) / length))
-        f = self.cfg.bearing_corr_frac
-        return float(min((1.0 - f) + f * (1.0 + rho) / max(1.0 - rho, 1e-12), _MAX_KAPPA))
+        return correlated_count(dist_m - last, self.cfg.bearing_corr_length_m, self.cfg.bearing_corr_frac)
 
 
 def make_obs(cfg: SlamConfig, robot_side: bool, k: int, delta: gtsam.Pose2, angle_rad: float, sigma_rad: float,

@@ -1,4 +1,5 @@
-"""Noise models for bearing factors: a 1-D isotropic sigma (radians) wrapped in an optional robust M-estimator."""
+"""Noise models for bearing factors: a 1-D isotropic sigma (radians) wrapped in an optional robust M-estimator, and
+how much a bearing counts when a link's errors are correlated over the distance travelled."""
 
 from __future__ import annotations
 
@@ -44,4 +45,19 @@ def bearing_noise(sigma_rad: float, robust: str | None = "huber", robust_k: floa
     return gtsam.noiseModel.Robust.Create(make(k), base)
 
 
-__all__ = ["ROBUST_KERNELS", "bearing_noise", "check_sigma"]
+#: cap of :func:`correlated_count` (a robot standing still: its bearings' errors do not change)
+MAX_CORRELATED_COUNT = 1e3
+
+
+def correlated_count(d_m: float, length_m: float, frac: float) -> float:
+    """κ: a link's measurement ``d_m`` metres of travel after its previous one counts 1/κ of an independent one when
+    a share ``frac`` of its error variance is correlated as exp(−d / ``length_m``) and the rest is independent:
+    ``κ = (1 − f) + f·(1 + ρ)/(1 − ρ)``, ``ρ = exp(−d / L)``, at most :data:`MAX_CORRELATED_COUNT`. 1 for the first
+    measurement (``d_m`` infinite), without correlation (``length_m`` or ``frac`` <= 0)."""
+    if not math.isfinite(d_m) or length_m <= 0 or frac <= 0:
+        return 1.0
+    rho = math.exp(-max(d_m, 0.0) / length_m)
+    return min((1.0 - frac) + frac * (1.0 + rho) / max(1.0 - rho, 1e-12), MAX_CORRELATED_COUNT)
+
+
+__all__ = ["MAX_CORRELATED_COUNT", "ROBUST_KERNELS", "bearing_noise", "check_sigma", "correlated_count"]
