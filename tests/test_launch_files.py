@@ -55,3 +55,24 @@ def test_demo_config_and_generated_launch_validate(tmp_path):
     for spec in launch.processes:
         argv = build_command(spec, launch, tmp_path / "run")
         assert argv[0] == sys.executable
+
+
+def test_demo_ports_avoid_the_ephemeral_range_and_the_dds_ports(monkeypatch):
+    """The demo picks its routers' ports before starting 26 processes: a port from the kernel's ephemeral range
+    could go to another socket meanwhile (a CSI node once failed to bind its UDP port in CI), and the DDS domain's
+    own ports are taken by the nodes' participants."""
+    import socket
+
+    from wiros.demo.graph import PORT_MIN, dds_port_band, ephemeral_port_range, free_port
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "42")
+    low, high = ephemeral_port_range()
+    assert 1024 <= low < high <= 65535
+    band = dds_port_band(42)
+    assert band.start == 7400 + 250 * 42 and len(band) == 250
+    ports = [free_port("127.0.0.1", socket.SOCK_DGRAM) for _ in range(200)]
+    assert len(set(ports)) == len(ports)                       # never the same port twice
+    assert all(PORT_MIN <= p < low and p not in band for p in ports)
+    tcp = free_port("127.0.0.1")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", tcp))                             # free when handed out

@@ -16,6 +16,8 @@ for them), and the queues on the CSI path are deep enough to hold what arrives b
 from __future__ import annotations
 
 import importlib.util
+import os
+import random
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,8 +51,48 @@ def module_available(module: str) -> bool:
         return False
 
 
+#: lowest port :func:`free_port` hands out
+PORT_MIN = 10000
+_given_ports: set[tuple[int, int]] = set()
+
+
+def ephemeral_port_range() -> tuple[int, int]:
+    """The kernel's ephemeral port range (``net.ipv4.ip_local_port_range``; Linux's default without it)."""
+    try:
+        low, high = (int(v) for v in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def dds_port_band(domain_id: int) -> range:
+    """The ports the RTPS spec gives a DDS domain's participants: 7400 + 250 x domain, 250 of them."""
+    return range(7400 + 250 * domain_id, 7400 + 250 * (domain_id + 1))
+
+
 def free_port(address: str, kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
+    """A port free on ``address`` now, below the kernel's ephemeral range and outside this ROS domain's DDS ports,
+    not handed out before by this process. The demo gives these to processes that bind them seconds later: a port
+    from the ephemeral range can meanwhile go to any other socket (every UDP sender gets one, a virtual router's CSI
+    socket among them), which made a CSI node fail to bind now and then."""
+    low, _ = ephemeral_port_range()
+    try:
+        dds = dds_port_band(int(os.environ.get("ROS_DOMAIN_ID", "0") or 0))
+    except ValueError:
+        dds = dds_port_band(0)
+    rng = random.SystemRandom()
+    for _ in range(500):
+        port = rng.randrange(PORT_MIN, max(low, PORT_MIN + 1))
+        if port in dds or (kind, port) in _given_ports:
+            continue
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind((address, port))
+            except OSError:
+                continue
+        _given_ports.add((kind, port))
+        return port
+    with socket.socket(socket.AF_INET, kind) as s:      # a crowded range: any port the kernel gives
         s.bind((address, 0))
         return s.getsockname()[1]
 
