@@ -4,8 +4,9 @@ In: rf_msgs/BearingEstimate on ``node.bearing_topics`` and, as a fallback, upstr
 ``node.upstream_bearing_topics`` (``ap_id`` = index into the APS file, ``aoa[0]``, sigma ``node.default_sigma_deg``).
 Out: geometry_msgs/PoseWithCovarianceStamped on ``node.pose_topic`` (default ``initialpose``, frame ``node.frame_id``:
 what AMCL / Nav2 take as an initial pose; x/y covariance from the solver; the yaw unobservable from AP-side bearings,
-so 0 with variance π², except in track mode with odometry, which estimates the heading; z/roll/pitch 1e6) and std_msgs/String on ``node.status_topic``: ``waiting`` | ``tracking`` |
-``lost``, published on every change and every ``node.status_period_s``. Optional nav_msgs/Odometry on
+so 0 with variance π², except in track mode with odometry, which estimates the heading; z/roll/pitch 1e6) and
+std_msgs/String on ``node.status_topic``: ``waiting`` | ``tracking`` | ``lost``, published on every change and every
+``node.status_period_s``. Optional nav_msgs/Odometry on
 ``node.odom_topic`` (empty: none): track mode then joins its keyframes by the wheel odometry (kidnapped.track).
 Parameters: wiros/config/localizer.yaml (``config_file``), each key overridable as ``localizer.<key>`` /
 ``node.<key>``. Time is taken from the bearing stamps (so bag playback works).
