@@ -79,10 +79,15 @@ class OnlineLocalizer:
         return True
 
     def _odom_at(self, t: float) -> np.ndarray | None:
-        if not self.odom:
+        """The odometry at ``t`` from the two samples around it (searched from the newest: keyframes are recent)."""
+        rows = self.odom
+        if not rows or not rows[0][0] <= t <= rows[-1][0]:
             return None
-        arr = np.array(self.odom, dtype=float)
-        return Odometry(arr[:, 0], arr[:, 1:4]).at(t)
+        j = len(rows) - 1
+        while j > 0 and rows[j - 1][0] > t:
+            j -= 1
+        pair = np.array([rows[max(j - 1, 0)], rows[j]], dtype=float)
+        return Odometry(pair[:, 0], pair[:, 1:4]).at(t)
 
     def add(self, t: float, rx_id: str, aoa_rad: float, sigma_rad: float, seq: int | None = None) -> bool:
         """Queue one AP-side bearing; False (and counted) if dropped."""

@@ -45,6 +45,7 @@ from gtsam.symbol_shorthand import A, V, X
 
 from wiros.factors import ap_bearing_factor
 from wiros.factors.noise import correlated_count
+from wiros.planar import rigid_fit_2d, rotation_2d, world_xy_cov
 from kidnapped.aps import AccessPoint
 from kidnapped.config import LocalizerConfig
 from kidnapped.snapshot import BearingArrays, _effective_sigma, snapshot_batch
@@ -87,18 +88,13 @@ class Odometry:
 def fit_heading(map_xy: np.ndarray, odom_xy: np.ndarray, sigma_m: float) -> tuple[float, float] | None:
     """The rotation (rad) that maps the odometry path ``odom_xy`` (N, 2) onto the fixes ``map_xy`` (Procrustes,
     one Cauchy re-weighting against outlying fixes) and its sigma; None when the path has no extent."""
-    o = odom_xy - odom_xy.mean(axis=0)
-    extent = float(np.sqrt(np.mean(np.sum(o**2, axis=1))))
+    extent = float(np.sqrt(np.mean(np.sum((odom_xy - odom_xy.mean(axis=0)) ** 2, axis=1))))
     if extent <= 0:
         return None
-    w = np.ones(len(o))
+    w = np.ones(len(odom_xy))
     for _ in range(2):
-        m = map_xy - np.average(map_xy, axis=0, weights=w)
-        o = odom_xy - np.average(odom_xy, axis=0, weights=w)
-        phi = math.atan2(float(np.sum(w * (o[:, 0] * m[:, 1] - o[:, 1] * m[:, 0]))),
-                         float(np.sum(w * (o[:, 0] * m[:, 0] + o[:, 1] * m[:, 1]))))
-        c, si = math.cos(phi), math.sin(phi)
-        res = np.hypot(m[:, 0] - (c * o[:, 0] - si * o[:, 1]), m[:, 1] - (si * o[:, 0] + c * o[:, 1]))
+        phi, shift, _ = rigid_fit_2d(odom_xy, map_xy, w)
+        res = np.linalg.norm(map_xy - (odom_xy @ rotation_2d(phi).T + shift), axis=1)
         scale = max(1.4826 * float(np.median(res)), 1e-3)
         w = 1.0 / (1.0 + (res / (2.0 * scale)) ** 2)
     return phi, max(sigma_m / extent, _HEADING_SIGMA_MIN_RAD)
@@ -170,6 +166,7 @@ class TrackLocalizer:
         self.heading_pairs: list[tuple[np.ndarray, np.ndarray, float]] = []   # (fix xy, odometry xy, fix sigma)
         self.n_odom_gaps = 0
         self.lagged_k = -1
+        self._marginals: dict[int, np.ndarray] = {}   # of the current smoother state (see _marginal)
 
     def noise_scale(self, ap: int) -> float:
         """Robust scale (1.4826·MAD about 0) of AP ``ap``'s recent whitened innovations, clipped to [0.5, 4];
@@ -196,12 +193,15 @@ class TrackLocalizer:
 
     def _xy_cov(self, est: gtsam.Values, k: int) -> np.ndarray:
         """Keyframe ``k``'s 2x2 position marginal in the map frame (a Pose2's is in its body frame)."""
-        cov = np.asarray(self.smoother.marginalCovariance(X(k)))
-        if not self.odom_mode:
-            return cov
-        yaw = est.atPose2(X(k)).theta()
-        rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-        return rot @ cov[:2, :2] @ rot.T
+        cov = self._marginal(k)
+        return world_xy_cov(est.atPose2(X(k)).theta(), cov) if self.odom_mode else cov
+
+    def _marginal(self, k: int) -> np.ndarray:
+        """Keyframe ``k``'s marginal covariance from the current smoother state (once per update: the position
+        and the heading of an output read the same one)."""
+        if k not in self._marginals:
+            self._marginals[k] = np.asarray(self.smoother.marginalCovariance(X(k)))
+        return self._marginals[k]
 
     def _reset(self, t: float, xy: np.ndarray, sigma_m: float, yaw: float | None = None,
                yaw_sigma: float = math.pi, odom_pose: np.ndarray | None = None) -> None:
@@ -258,6 +258,7 @@ class TrackLocalizer:
             stamps.insert((A(i), rel))
         for key in new_keys:
             stamps.insert((key, rel))
+        self._marginals.clear()
         try:
             self.smoother.update(graph, values, stamps)
             est = self.smoother.calculateEstimate()
@@ -304,8 +305,7 @@ class TrackLocalizer:
         if not self.odom_mode or self.lost or k < self.k_first:
             return None
         try:
-            return (float(self.est.atPose2(X(k)).theta()),
-                    float(np.asarray(self.smoother.marginalCovariance(X(k)))[2, 2]))
+            return float(self.est.atPose2(X(k)).theta()), float(self._marginal(k)[2, 2])
         except RuntimeError:                 # marginalised already
             return None
 

@@ -38,7 +38,7 @@ Real bearing errors (issue #15; :meth:`~wiros_slam.config.SlamConfig.before_issu
 
 Here: the estimator (keyframes, the graph, iSAM2 updates and estimates). Its parts: :mod:`~wiros_slam.config`,
 :mod:`~wiros_slam.factors`, :mod:`~wiros_slam.bearings`, :mod:`~wiros_slam.apentry`, :mod:`~wiros_slam.reanchor`,
-:mod:`~wiros_slam.odometry`, :mod:`~wiros_slam.geometry`.
+:mod:`~wiros_slam.odometry`, :mod:`wiros.planar`.
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ import numpy as np
 
 from wiros.errors import ParameterError
 from wiros.factors import bearing_factor, weak_pose_prior
+from wiros.planar import world_pose_cov, world_xy_cov
 
 from .apentry import entry_pose
 from .bearings import (ApState, BearingLike, LinkCorrelation, LinkTable, LinkThinner, Obs, factor_sigma,
@@ -58,7 +59,6 @@ from .bearings import (ApState, BearingLike, LinkCorrelation, LinkTable, LinkThi
 from .config import ApSpec, SlamConfig
 from .factors import (BIAS, V_STRIDE, A, D, V, X, link_bias_factor, odometry_edge, relinearize_thresholds,
                       sensor_pose_factors)
-from .geometry import world_pose_cov, world_xy_cov
 from .odometry import OdometryTrack
 from .reanchor import Anchor, Reanchorer
 

@@ -15,10 +15,10 @@ import gtsam
 import numpy as np
 
 from wiros.convention import wrap_angle
+from wiros.planar import rigid_fit_2d
 
 from .bearings import ApState, BearingLike, LinkTable, pick_twin
 from .config import SlamConfig
-from .geometry import rigid_fit_2d
 from .odometry import OdometryTrack
 
 _VETO_MIN_BEARINGS = 4                 # AP-side bearings needed to veto a re-anchor (SlamConfig.reanchor_check_bearings)

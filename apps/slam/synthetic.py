@@ -24,6 +24,7 @@ import numpy as np
 
 from wiros.bearing.types import Bearing
 from wiros.convention import fold_to_front, local_bearing, wrap_angle, wrap_angle_array
+from wiros.planar import rigid_fit_2d, rotation_2d
 from wiros.sim.bearing_errors import BearingErrorModel
 from wiros.sim.model_bearings import link_rng, path_distance_m
 from wiros.sim.motion import OdometryNoise, Trajectory, odometry, waypoint_trajectory
@@ -184,12 +185,8 @@ def rigid_alignment_2d(xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarra
     no scale). Without an absolute reference the map's rotation about the first pose is held by the odometry
     alone (the bearings do not change when everything turns), so an unaligned ATE mixes that global rotation
     with the map's shape; SLAM benchmarks (TUM RGB-D, Sturm et al. 2012) report ATE after this alignment."""
-    a, b = np.asarray(xy, float), np.asarray(target_xy, float)
-    ma, mb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ma).T @ (b - mb))
-    d = np.diag([1.0, np.sign(np.linalg.det(vt.T @ u.T))])
-    rot = vt.T @ d @ u.T
-    return rot, mb - rot @ ma
+    angle, shift, _ = rigid_fit_2d(np.asarray(xy, float), np.asarray(target_xy, float))
+    return rotation_2d(angle), shift
 
 
 def aligned_errors_m(t: np.ndarray, xy: np.ndarray, truth: Trajectory, ap_xy: dict[str, np.ndarray] | None = None,
